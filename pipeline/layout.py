@@ -1,0 +1,156 @@
+"""Stage "layout": a pano's room layout (ZInD annotation or HorizonNet prediction) -> room shape.
+
+The result is a :class:`RoomLayout`: the floor-wall boundary as a polygon in the
+pano's own frame (meters, camera at the origin), a confidence per contour point,
+and the windows, doors and openings as wall segments on it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+from pipeline import conventions as cv
+from pipeline.data import WDO, RoomLayout, TourError
+
+#: Metric 1-sigma of a boundary point's depth at which its confidence is 1/2.
+CONFIDENCE_SIGMA_M = 0.10
+
+
+def boundary_confidence(
+    distance_m: np.ndarray, camera_height_m: float, sigma_rad: np.ndarray
+) -> np.ndarray:
+    """Confidence of floor-boundary points from their angular uncertainty.
+
+    The metric depth error of a floor point grows as d(distance)/d(angle) =
+    h / sin^2(depression): far points are much less certain than near ones.
+    """
+    depression = np.arctan2(camera_height_m, np.maximum(distance_m, 1e-3))
+    sigma_m = sigma_rad * camera_height_m / np.sin(depression) ** 2
+    return 1.0 / (1.0 + sigma_m / CONFIDENCE_SIGMA_M)
+
+
+def _clean_polygon(points: np.ndarray, source: str) -> np.ndarray:
+    """Drop repeated vertices (ZInD annotations repeat some) and check the rest."""
+    keep = np.ones(len(points), dtype=bool)
+    diffs = np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)
+    keep &= diffs > 1e-6
+    cleaned = points[keep] if keep.any() else points[:1]
+    if len(cleaned) < 3:
+        raise TourError(
+            f"{source}: a room layout needs at least 3 distinct vertices, got {len(cleaned)}"
+        )
+    return cleaned
+
+
+def _orient_wdo(kind: str, a: np.ndarray, b: np.ndarray, room: Polygon | None, **heights) -> WDO:
+    """Order the two ends so that the room interior lies on the left of start -> end."""
+    direction = b - a
+    left = np.array([-direction[1], direction[0]]) / max(np.linalg.norm(direction), 1e-9)
+    centre = 0.5 * (a + b)
+    if room is not None and room.is_valid:
+        probe = 0.05
+        if room.contains(Point(*(centre + probe * left))):
+            return WDO(kind, a, b, **heights)
+        if room.contains(Point(*(centre - probe * left))):
+            return WDO(kind, b, a, **heights)
+    # Fall back on the camera: it stands inside the room.
+    if np.cross(direction, -a) > 0:
+        return WDO(kind, a, b, **heights)
+    return WDO(kind, b, a, **heights)
+
+
+def room_layout_from_zind(
+    record: dict, pano_id: str, layout_key: str, unit_m: float, path: Path
+) -> RoomLayout:
+    where = f"{path}: pano {pano_id}: {layout_key}"
+    try:
+        layout = record[layout_key]
+        vertices = np.asarray(layout["vertices"], dtype=np.float64).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError):
+        raise TourError(f"{where}: missing or malformed 'vertices' (a list of [x, y])") from None
+    polygon = _clean_polygon(cv.zind_local_to_pano(vertices, unit_m), where)
+    room = Polygon(polygon)
+    if not room.is_valid:
+        room = room.buffer(0)
+    wdos: list[WDO] = []
+    for kind, key in (("door", "doors"), ("window", "windows"), ("opening", "openings")):
+        flat = layout.get(key, [])
+        try:
+            triples = np.asarray(flat, dtype=np.float64).reshape(-1, 3, 2)
+        except ValueError:
+            raise TourError(
+                f"{where}: '{key}' must hold 3 points per object (two ends and [bottom, top])"
+            ) from None
+        for ends_and_heights in triples:
+            a, b = cv.zind_local_to_pano(ends_and_heights[:2], unit_m)
+            if np.linalg.norm(b - a) < 1e-3:  # a repeated vertex: no width, nothing to align
+                continue
+            bottom, top = ends_and_heights[2]
+            wdos.append(
+                _orient_wdo(
+                    kind, a, b, room, bottom_m=(bottom + 1.0) * unit_m, top_m=(top + 1.0) * unit_m
+                )
+            )
+    distance = np.hypot(polygon[:, 0], polygon[:, 1])
+    # Annotations: take one pixel of a 1024-wide pano as the angular uncertainty.
+    confidence = boundary_confidence(distance, unit_m, np.full(len(polygon), np.pi / 512))
+    ceiling = float(record.get("ceiling_height", cv.DEFAULT_CEILING_HEIGHT_M / unit_m)) * unit_m
+    return RoomLayout(pano_id, polygon, confidence, wdos, unit_m, ceiling, "gt")
+
+
+def room_layout_from_horizon_net(
+    path: Path, pano_id: str, camera_height_m: float, ceiling_height_m: float
+) -> RoomLayout:
+    try:
+        predictions = json.loads(path.read_text())["predictions"]
+        width = int(predictions["image_width"])
+        height = int(predictions["image_height"])
+        raw = predictions["room_shape"]["raw_predictions"]
+        rows = np.asarray(raw["floor_boundary"], dtype=np.float64)
+        uncertainty = np.asarray(raw["floor_boundary_uncertainty"], dtype=np.float64)
+        features = predictions["wall_features"]
+    except json.JSONDecodeError as error:
+        raise TourError(f"{path}: not valid JSON ({error})") from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise TourError(
+            f"{path}: not in HorizonNet prediction format (missing or malformed {error}); "
+            "expected predictions.room_shape.raw_predictions.floor_boundary etc."
+        ) from None
+    if rows.shape != (width,) or uncertainty.shape != (width,):
+        raise TourError(
+            f"{path}: floor_boundary and floor_boundary_uncertainty need {width} values (image_width)"
+        )
+    u = (np.arange(width) + 0.5) / width
+    v = (rows + 0.5) / height
+    polygon = cv.floor_points_from_boundary(u, v, camera_height_m)
+    distance = np.hypot(polygon[:, 0], polygon[:, 1])
+    confidence = boundary_confidence(distance, camera_height_m, uncertainty * np.pi / height)
+
+    wdos = []
+    for kind in cv.WDO_TYPES:
+        for extent in features.get(kind, []):
+            if len(extent) != 2:
+                raise TourError(f"{path}: wall_features.{kind} entries must be [u_start, u_end]")
+            ends = []
+            for u_end in extent:
+                column = float(np.clip(u_end, 0.0, 1.0)) * width - 0.5
+                row = np.interp(column, np.arange(width), rows, period=width)
+                ends.append(
+                    cv.floor_points_from_boundary(
+                        np.array(u_end), np.array((row + 0.5) / height), camera_height_m
+                    )
+                )
+            if np.linalg.norm(ends[1] - ends[0]) < 1e-3:
+                continue
+            # Image order left to right: the camera is on the left of start -> end.
+            wdos.append(WDO(kind, ends[0], ends[1]))
+
+    # The SALVe HorizonNet predicts ceiling corners mirrored from floor corners
+    # (no height information), so the ceiling height is the caller's.
+    return RoomLayout(
+        pano_id, polygon, confidence, wdos, camera_height_m, ceiling_height_m, "horizon_net"
+    )

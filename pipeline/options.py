@@ -1,0 +1,41 @@
+"""The options of one reconstruction: one pydantic model for the CLI, the API and the worker."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ReconstructOptions(BaseModel):
+    """Every key mirrors a ``panoplan reconstruct`` flag (``--camera-height-m`` -> ``camera_height_m``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    layouts: Literal["gt", "horizon_net"] = Field(
+        "gt",
+        description="Layout source: ZInD annotations (zind_data.json) or HorizonNet predictions (horizon_net/).",
+    )
+    zind_layout: Literal["layout_raw", "layout_visible", "layout_complete"] = Field(
+        "layout_raw", description="Which ZInD layout to read with layouts=gt."
+    )
+    verifier: Literal["oracle", "geometric", "onnx"] | None = Field(
+        None,
+        description="Alignment verifier; default: onnx when models/verifier.onnx exists, else geometric.",
+    )
+    model: str | None = Field(None, description="ONNX verifier model file (verifier=onnx).")
+    threshold: float | None = Field(
+        None,
+        ge=0.0,
+        le=1.0,
+        description="Minimum verifier score for a pose-graph edge; default 0.93 (the paper's), "
+        "or the model card's operating threshold for verifier=onnx.",
+    )
+    camera_height_m: float | None = Field(
+        None,
+        ge=0.3,
+        le=3.0,
+        description="Camera height above the floor in meters; sets the metric scale. "
+        "Default: the tour's zind_data.json calibration, else 1.45 m.",
+    )
+    seed: int = Field(0, ge=0, description="Seed of every random choice (RANSAC, sampling).")

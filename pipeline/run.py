@@ -1,0 +1,241 @@
+"""Running the stages: one function per stage over a workspace on disk.
+
+The CLI runs :func:`reconstruct`; the Celery worker runs :func:`run_stage` one
+stage at a time (and :func:`verify_chunk` / :func:`join_verify` to fan the
+verification out). A stage's output is written atomically to
+``OUT_DIR/.work/<stage>.pkl``, so an interrupted job resumes at the first
+unfinished stage. Big arrays stay on disk, never in a broker message.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline import bev, export, hypotheses, posegraph, stitch, verify
+from pipeline.options import ReconstructOptions
+from pipeline.tour import load_tour
+
+STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
+
+#: progress(stage, fraction of that stage done in [0, 1])
+Progress = Callable[[str, float], None]
+
+
+def _no_progress(stage: str, fraction: float) -> None:
+    return None
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that a crash leaves either the old file or the new one, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where a job's stage outputs live: ``out_dir/.work``."""
+
+    out_dir: Path
+
+    @property
+    def work_dir(self) -> Path:
+        return self.out_dir / ".work"
+
+    def path(self, name: str) -> Path:
+        return self.work_dir / f"{name}.pkl"
+
+    def done(self, name: str) -> bool:
+        return self.path(name).is_file()
+
+    def save(self, name: str, value: Any) -> None:
+        atomic_write_bytes(self.path(name), pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def load(self, name: str) -> Any:
+        with self.path(name).open("rb") as handle:
+            return pickle.load(handle)
+
+    def first_unfinished(self) -> str | None:
+        return next((stage for stage in STAGES if not self.done(stage)), None)
+
+    def clear(self) -> None:
+        for path in self.work_dir.glob("*.pkl"):
+            path.unlink()
+
+
+@dataclass(frozen=True)
+class StageResult:
+    stage: str
+    seconds: float
+    count: int
+
+
+def _stage_count(stage: str, value: Any) -> int:
+    if stage == "layout":
+        return len(value.panos)
+    if stage == "bev":
+        return len(value)
+    if stage == "hypotheses":
+        return len(value)
+    if stage == "verify":
+        return int(len(value.scores))
+    if stage == "posegraph":
+        return len(value.components)
+    if stage == "stitch":
+        return len(value.rooms)
+    return int(value)
+
+
+def _compute(
+    stage: str,
+    tour_dir: Path,
+    workspace: Workspace,
+    options: ReconstructOptions,
+    progress: Progress,
+) -> Any:
+    def report(fraction: float) -> None:
+        progress(stage, fraction)
+
+    if stage == "layout":
+        return load_tour(
+            tour_dir, options.layouts, options.camera_height_m, zind_layout_key=options.zind_layout
+        )
+    tour = workspace.load("layout")
+    if stage == "bev":
+        return bev.render_tour_bevs(tour, progress=report)
+    if stage == "hypotheses":
+        return hypotheses.generate(tour.pano_ids, tour.layouts, progress=report)
+    if stage == "verify":
+        return verify.score_hypotheses(
+            verify.make_verifier(options, tour),
+            workspace.load("hypotheses"),
+            tour,
+            workspace.load("bev"),
+            progress=report,
+        )
+    if stage == "posegraph":
+        scored = workspace.load("verify")
+        return posegraph.estimate_poses(
+            tour.pano_ids,
+            workspace.load("hypotheses"),
+            scored.scores,
+            scored.threshold,
+            progress=report,
+        )
+    if stage == "stitch":
+        return stitch.stitch_floorplan(tour.layouts, workspace.load("posegraph"), progress=report)
+    if stage == "export":
+        return export.write_outputs(
+            workspace.out_dir,
+            tour,
+            workspace.load("hypotheses"),
+            workspace.load("verify"),
+            workspace.load("posegraph"),
+            workspace.load("stitch"),
+            timings=workspace.load("timings") if workspace.done("timings") else {},
+            options=options,
+        )
+    raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
+
+
+def run_stage(
+    stage: str,
+    tour_dir: Path | str,
+    workspace: Workspace,
+    options: ReconstructOptions,
+    progress: Progress = _no_progress,
+) -> StageResult:
+    """Run one stage from the outputs of the previous ones, and save its output."""
+    start = time.perf_counter()
+    progress(stage, 0.0)
+    value = _compute(stage, Path(tour_dir), workspace, options, progress)
+    seconds = time.perf_counter() - start
+    result = StageResult(stage, seconds, _stage_count(stage, value))
+    if stage == "layout":
+        workspace.work_dir.mkdir(parents=True, exist_ok=True)
+    if stage != "export":
+        workspace.save(stage, value)
+    timings = workspace.load("timings") if workspace.done("timings") else {}
+    timings[stage] = {"seconds": round(seconds, 4), "count": result.count}
+    workspace.save("timings", timings)
+    if stage == "export":
+        workspace.save(stage, value)
+    progress(stage, 1.0)
+    return result
+
+
+def verify_chunk(
+    tour_dir: Path | str,
+    workspace: Workspace,
+    options: ReconstructOptions,
+    chunk: int,
+    n_chunks: int,
+) -> int:
+    """Score one slice of the hypotheses (for fanning out); returns how many were scored."""
+    tour = workspace.load("layout")
+    all_hypotheses = workspace.load("hypotheses")
+    bounds = np.linspace(0, len(all_hypotheses), n_chunks + 1).astype(int)
+    part = all_hypotheses.subset(np.arange(bounds[chunk], bounds[chunk + 1]))
+    scored = verify.score_hypotheses(
+        verify.make_verifier(options, tour), part, tour, workspace.load("bev")
+    )
+    workspace.save(f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}", scored)
+    return len(part)
+
+
+def join_verify(workspace: Workspace, n_chunks: int, seconds: float | None = None) -> StageResult:
+    """Join the chunks of :func:`verify_chunk` into the verify stage's output."""
+    names = [f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}" for chunk in range(n_chunks)]
+    missing = [name for name in names if not workspace.done(name)]
+    if missing:
+        raise RuntimeError(f"verification chunks not finished: {', '.join(missing)}")
+    joined = verify.join_scored([workspace.load(name) for name in names])
+    workspace.save("verify", joined)
+    timings = workspace.load("timings") if workspace.done("timings") else {}
+    timings["verify"] = {
+        "seconds": round(seconds or joined.seconds, 4),
+        "count": len(joined.scores),
+    }
+    workspace.save("timings", timings)
+    for name in names:
+        workspace.path(name).unlink(missing_ok=True)
+    return StageResult("verify", seconds or joined.seconds, len(joined.scores))
+
+
+def reconstruct(
+    tour_dir: Path | str,
+    out_dir: Path | str,
+    options: ReconstructOptions | None = None,
+    progress: Progress = _no_progress,
+    resume: bool = False,
+) -> dict:
+    """Run every stage; returns the report (also written to OUT_DIR/report.json).
+
+    The tour is validated before anything is written, so bad input leaves OUT_DIR untouched.
+    """
+    options = options or ReconstructOptions()
+    workspace = Workspace(Path(out_dir))
+    if not resume and workspace.work_dir.exists():
+        workspace.clear()
+    for stage in STAGES:
+        if resume and workspace.done(stage):
+            continue
+        run_stage(stage, tour_dir, workspace, options, progress)
+    return workspace.load("export")

@@ -1,0 +1,204 @@
+"""Loading a tour directory: panoramas, their layouts and, when present, ZInD ground truth.
+
+A tour directory holds ``panos/*.jpg|png`` and either ZInD's ``zind_data.json``
+(``layouts="gt"``) or HorizonNet-format predictions ``horizon_net/<stem>.json``
+(``layouts="horizon_net"``). Every problem raises :class:`TourError` naming the
+file and what to fix.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.data import GroundTruth, Pano, RoomLayout, Tour, TourError
+from pipeline.layout import room_layout_from_horizon_net, room_layout_from_zind
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+MIN_IMAGE_SIZE = (512, 256)
+ZIND_LAYOUT_KEYS = ("layout_raw", "layout_visible", "layout_complete")
+
+
+def list_panos(tour_dir: Path) -> list[Pano]:
+    panos_dir = tour_dir / "panos"
+    if not panos_dir.is_dir():
+        raise TourError(f"{panos_dir}: missing; a tour directory needs panos/*.jpg or *.png")
+    paths = sorted(p for p in panos_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise TourError(f"{panos_dir}: no .jpg or .png panoramas found")
+    panos = []
+    seen: dict[str, Path] = {}
+    for path in paths:
+        if path.stem in seen:
+            raise TourError(f"{path}: same stem as {seen[path.stem].name}; pano ids must be unique")
+        seen[path.stem] = path
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise TourError(f"{path}: cannot be decoded as an image; re-export it as JPEG or PNG")
+        height, width = image.shape[:2]
+        if width != 2 * height:
+            raise TourError(
+                f"{path}: {width}x{height} is not an equirectangular panorama; width must be twice the height"
+            )
+        if width < MIN_IMAGE_SIZE[0]:
+            raise TourError(f"{path}: {width}x{height} is too small; at least 512x256 is needed")
+        panos.append(Pano(pano_id=path.stem, image_path=path, width=width, height=height))
+    return panos
+
+
+def read_image(pano: Pano) -> np.ndarray:
+    """BGR uint8 image of a pano (grey and alpha images are converted)."""
+    image = cv2.imread(str(pano.image_path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise TourError(f"{pano.image_path}: cannot be decoded as an image")
+    return image
+
+
+def _zind_panos(data: dict, path: Path) -> list[tuple[str, str, dict]]:
+    """(floor, 'complete/partial', pano record) for every pano in a zind_data.json."""
+    try:
+        merger = data["merger"]
+    except (KeyError, TypeError):
+        raise TourError(f"{path}: no 'merger' object; is this a ZInD zind_data.json?") from None
+    out = []
+    for floor, rooms in merger.items():
+        for complete, partials in rooms.items():
+            for partial, panos in partials.items():
+                for pano_name, record in panos.items():
+                    if not isinstance(record, dict) or "image_path" not in record:
+                        raise TourError(
+                            f"{path}: merger/{floor}/{complete}/{partial}/{pano_name} has no image_path"
+                        )
+                    out.append((floor, f"{complete}/{partial}", record))
+    return out
+
+
+def read_zind(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise TourError(f"{path}: not valid JSON ({error})") from None
+
+
+def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth:
+    scales = data.get("scale_meters_per_coordinate") or {}
+    wTi, complete, room_of, heights = {}, {}, {}, {}
+    scale_m = None
+    for floor, room, record in _zind_panos(data, path):
+        pano_id = Path(record["image_path"]).stem
+        if pano_id not in pano_ids:
+            continue
+        scale_m = scales.get(floor)
+        if scale_m is None:
+            raise TourError(f"{path}: scale_meters_per_coordinate has no entry for {floor}")
+        try:
+            transform = record["floor_plan_transformation"]
+            wTi[pano_id] = cv.zind_pose_to_world(
+                transform["rotation"], transform["translation"], scale_m
+            )
+            unit_m = float(transform["scale"]) * scale_m
+            vertices = np.asarray(record["layout_complete"]["vertices"], dtype=np.float64).reshape(
+                -1, 2
+            )
+        except (KeyError, TypeError, ValueError):
+            raise TourError(
+                f"{path}: pano {pano_id}: floor_plan_transformation or layout_complete is malformed"
+            ) from None
+        complete[pano_id] = cv.transform_points(
+            wTi[pano_id], cv.zind_local_to_pano(vertices, unit_m)
+        )
+        room_of[pano_id] = room
+        heights[pano_id] = unit_m * float(record.get("camera_height", 1.0))
+    return GroundTruth(wTi, complete, room_of, heights, float(scale_m or 1.0), path)
+
+
+def load_tour(
+    tour_dir: Path | str,
+    layouts: str = "gt",
+    camera_height_m: float | None = None,
+    zind_layout_key: str = "layout_raw",
+) -> Tour:
+    """Read and validate a tour directory."""
+    tour_dir = Path(tour_dir)
+    if not tour_dir.is_dir():
+        raise TourError(f"{tour_dir}: not a directory")
+    if layouts not in ("gt", "horizon_net"):
+        raise TourError(f"layouts: '{layouts}' is not one of gt, horizon_net")
+    if zind_layout_key not in ZIND_LAYOUT_KEYS:
+        raise TourError(
+            f"zind layout: '{zind_layout_key}' is not one of {', '.join(ZIND_LAYOUT_KEYS)}"
+        )
+    panos = list_panos(tour_dir)
+    pano_ids = {p.pano_id for p in panos}
+    warnings: list[str] = []
+
+    zind_path = tour_dir / "zind_data.json"
+    zind = read_zind(zind_path) if zind_path.is_file() else None
+    ground_truth = zind_ground_truth(zind, zind_path, pano_ids) if zind is not None else None
+    if ground_truth is not None and not ground_truth.wTi:
+        raise TourError(f"{zind_path}: names none of the panos in {tour_dir / 'panos'}")
+
+    if camera_height_m is not None:
+        if not 0.3 <= camera_height_m <= 3.0:
+            raise TourError(f"camera_height_m: {camera_height_m} m is outside 0.3..3.0 m")
+        height_source = "option"
+    elif ground_truth is not None:
+        camera_height_m = float(np.median(list(ground_truth.camera_height_m.values())))
+        height_source = "zind_data.json"
+    else:
+        camera_height_m = cv.DEFAULT_CAMERA_HEIGHT_M
+        height_source = "default"
+
+    room_layouts: dict[str, RoomLayout] = {}
+    if layouts == "gt":
+        if zind is None:
+            raise TourError(f"{zind_path}: missing; --layouts gt needs ZInD's zind_data.json")
+        for _, _, record in _zind_panos(zind, zind_path):
+            pano_id = Path(record["image_path"]).stem
+            if pano_id not in pano_ids:
+                warnings.append(f"{zind_path}: pano {pano_id} has no image in panos/; ignored")
+                continue
+            # ZInD local units are camera heights: the camera height sets the metric scale.
+            room_layouts[pano_id] = room_layout_from_zind(
+                record, pano_id, zind_layout_key, camera_height_m, zind_path
+            )
+    else:
+        hn_dir = tour_dir / "horizon_net"
+        if not hn_dir.is_dir():
+            raise TourError(
+                f"{hn_dir}: missing; --layouts horizon_net needs horizon_net/<pano stem>.json"
+            )
+        for path in sorted(hn_dir.glob("*.json")):
+            if path.stem not in pano_ids:
+                raise TourError(
+                    f"{path}: names no pano in panos/ (expected panos/{path.stem}.jpg or .png)"
+                )
+            room_layouts[path.stem] = room_layout_from_horizon_net(
+                path, path.stem, camera_height_m, cv.DEFAULT_CEILING_HEIGHT_M
+            )
+    missing = sorted(pano_ids - set(room_layouts))
+    if missing:
+        where = "zind_data.json" if layouts == "gt" else "horizon_net/"
+        raise TourError(
+            f"{tour_dir / where}: no layout for pano(s) {', '.join(missing)}; add one per pano in panos/"
+        )
+    if len(panos) < 2:
+        raise TourError(f"{tour_dir / 'panos'}: only one panorama; a floorplan needs at least two")
+    if not any(layout.wdos for layout in room_layouts.values()):
+        raise TourError(
+            f"{tour_dir}: no door, window or opening in any layout; alignments need at least one"
+        )
+    return Tour(
+        root=tour_dir,
+        panos=panos,
+        layouts=room_layouts,
+        camera_height_m=camera_height_m,
+        camera_height_source=height_source,
+        layout_source=layouts,
+        ground_truth=ground_truth,
+        warnings=warnings,
+    )
