@@ -1,0 +1,190 @@
+"""Job records in a database through SQLAlchemy: SQLite by default, PostgreSQL in production.
+
+The database, not the broker, is the durable state: a job's state, stage, progress,
+timings and errors live here, and so does the counter that joins the verification
+chunks. Flushing the broker loses no job.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    create_engine,
+    event,
+    select,
+)
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+
+JOB_STATES = ("uploading", "queued", "running", "succeeded", "failed", "cancelled")
+ACTIVE_STATES = ("queued", "running")
+FINAL_STATES = ("succeeded", "failed", "cancelled")
+
+
+def utcnow() -> dt.datetime:
+    return dt.datetime.now(dt.UTC).replace(tzinfo=None)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(128), index=True)
+    state: Mapped[str] = mapped_column(String(16), index=True)
+    upload: Mapped[str] = mapped_column(String(16))  # "oneshot" | "incremental"
+    options: Mapped[dict] = mapped_column(JSON)
+    webhook: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+    stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    stage_progress: Mapped[dict] = mapped_column(JSON, default=dict)
+    timings: Mapped[dict] = mapped_column(JSON, default=dict)  # stage -> {seconds, count}
+
+    error_code: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    error_message: Mapped[str | None] = mapped_column(Text, nullable=True)
+    error_stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
+
+    # Bumped by cancel and restart: a task carrying an older generation drops itself.
+    generation: Mapped[int] = mapped_column(Integer, default=0)
+    # The token of the latest dispatch; a superseded message (after a re-dispatch) drops itself.
+    dispatch_token: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # "enqueued" (a message waits in the broker) or "executing" (a task runs it).
+    phase: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    touched_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True, index=True)
+    redispatches: Mapped[int] = mapped_column(Integer, default=0)
+    verify_chunks: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    verify_joiner: Mapped[int | None] = mapped_column(Integer, nullable=True)
+
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow, index=True)
+    committed_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    started_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True, index=True)
+    files_removed_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+
+    webhook_sent: Mapped[bool] = mapped_column(Boolean, default=False)
+    webhook_attempts: Mapped[int] = mapped_column(Integer, default=0)
+    webhook_delivered_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    webhook_error: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class VerifyChunk(Base):
+    """One finished verification chunk; the primary key makes a chunk that runs twice count once."""
+
+    __tablename__ = "verify_chunks"
+
+    job_id: Mapped[str] = mapped_column(
+        String(64), ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True
+    )
+    generation: Mapped[int] = mapped_column(Integer, primary_key=True)
+    chunk: Mapped[int] = mapped_column(Integer, primary_key=True)
+    n_chunks: Mapped[int] = mapped_column(Integer)
+    count: Mapped[int] = mapped_column(Integer)
+    seconds: Mapped[float] = mapped_column(Float)
+    finished_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class StageRun(Base):
+    """One finished stage (for the stage-duration metrics)."""
+
+    __tablename__ = "stage_runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[str] = mapped_column(String(64), index=True)
+    stage: Mapped[str] = mapped_column(String(32), index=True)
+    seconds: Mapped[float] = mapped_column(Float)
+    finished_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class WorkerBeat(Base):
+    """A worker's last heartbeat, for /readyz (works on any broker)."""
+
+    __tablename__ = "worker_beats"
+
+    hostname: Mapped[str] = mapped_column(String(255), primary_key=True)
+    seen_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    pid: Mapped[int] = mapped_column(Integer)
+
+
+_engines: dict[tuple[int, str], Engine] = {}
+
+
+def get_engine(url: str) -> Engine:
+    """One engine per process and URL (a forked worker child must not share its parent's pool)."""
+    key = (os.getpid(), url)
+    engine = _engines.get(key)
+    if engine is None:
+        if url.startswith("sqlite"):
+            engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+
+            @event.listens_for(engine, "connect")
+            def _sqlite_pragmas(connection, _record) -> None:  # noqa: ANN001
+                # Let SQLAlchemy, not the driver, open transactions (see _begin_immediate).
+                connection.isolation_level = None
+                cursor = connection.cursor()
+                # WAL: the API reads while a worker writes; busy_timeout: wait, do not fail.
+                cursor.execute("PRAGMA journal_mode=WAL")
+                cursor.execute("PRAGMA busy_timeout=30000")
+                cursor.execute("PRAGMA foreign_keys=ON")
+                cursor.close()
+
+            @event.listens_for(engine, "begin")
+            def _begin_immediate(connection) -> None:  # noqa: ANN001
+                # Why: a deferred transaction that reads and then writes fails at once
+                # (SQLITE_BUSY) when another process wrote in between; IMMEDIATE waits instead.
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+        else:
+            engine = create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=10)
+        _create_tables(engine)
+        _engines[key] = engine
+    return engine
+
+
+def _create_tables(engine: Engine) -> None:
+    # Why the retry: the API and several workers may start at once and race on CREATE TABLE.
+    for attempt in range(5):
+        try:
+            Base.metadata.create_all(engine)
+            return
+        except Exception:  # noqa: BLE001
+            if attempt == 4:
+                raise
+            time.sleep(0.2 * (attempt + 1))
+
+
+def session_factory(url: str) -> sessionmaker[Session]:
+    return sessionmaker(get_engine(url), expire_on_commit=False)
+
+
+@contextmanager
+def session_scope(url: str) -> Iterator[Session]:
+    session = session_factory(url)()
+    try:
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+def get_job(session: Session, job_id: str) -> Job | None:
+    return session.execute(select(Job).where(Job.id == job_id)).scalar_one_or_none()

@@ -1,0 +1,147 @@
+"""Results of a finished job: the four files, paginated alignments, alignment previews."""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from fastapi.responses import FileResponse, Response
+
+from api.core.config import Settings
+from api.db import Job
+from api.deps import JobDep, SettingsDep
+from api.errors import ApiError
+from worker import flow
+
+router = APIRouter(prefix="/v1/jobs", tags=["results"])
+
+MEDIA_TYPES = {
+    "floorplan.geojson": "application/geo+json",
+    "floorplan.png": "image/png",
+    "report.json": "application/json",
+    "alignments.json": "application/json",
+}
+
+
+def result_path(job: Job, settings: Settings, name: str) -> Path:
+    if job.files_removed_at is not None:
+        raise ApiError(
+            410,
+            "files_removed",
+            f"the job's files were removed at {job.files_removed_at.isoformat()}Z "
+            f"after the retention time of {settings.retention_s} s",
+        )
+    if job.state != "succeeded":
+        raise ApiError(
+            409,
+            "not_ready",
+            f"results exist once the job has succeeded; it is {job.state}",
+            {"state": job.state},
+        )
+    path = flow.job_paths(settings, job.id).out / name
+    if not path.is_file():
+        raise ApiError(404, "not_found", f"{name} is missing from the job's results")
+    return path
+
+
+def _file_route(name: str):  # noqa: ANN202
+    def route(job: JobDep, settings: SettingsDep) -> FileResponse:
+        return FileResponse(result_path(job, settings, name), media_type=MEDIA_TYPES[name])
+
+    route.__name__ = f"get_{name.replace('.', '_')}"
+    return route
+
+
+for _name in MEDIA_TYPES:
+    router.add_api_route(
+        f"/{{job_id}}/{_name}",
+        _file_route(_name),
+        methods=["GET"],
+        summary=f"Download {_name}",
+        response_class=FileResponse,
+    )
+
+
+# Parsed alignments.json per (path, mtime): annotators page through it many times.
+_cache: dict[str, tuple[float, list[dict]]] = {}
+
+
+def load_alignments(path: Path) -> list[dict]:
+    mtime = path.stat().st_mtime
+    hit = _cache.get(str(path))
+    if hit and hit[0] == mtime:
+        return hit[1]
+    items = json.loads(path.read_text())
+    if len(_cache) > 64:
+        _cache.clear()
+    _cache[str(path)] = (mtime, items)
+    return items
+
+
+@router.get("/{job_id}/alignments", summary="Alignment hypotheses, filtered and paginated")
+def list_alignments(
+    job: JobDep,
+    settings: SettingsDep,
+    pano: Annotated[str | None, Query(description="Only pairs with this pano_id.")] = None,
+    min_score: Annotated[float | None, Query(ge=0.0, le=1.0)] = None,
+    accepted: Annotated[
+        bool | None, Query(description="Only (not) used by the pose graph.")
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
+) -> dict[str, Any]:
+    items = load_alignments(result_path(job, settings, "alignments.json"))
+    if pano is not None:
+        items = [a for a in items if pano in (a.get("pano_a"), a.get("pano_b"))]
+    if min_score is not None:
+        items = [a for a in items if float(a.get("score", 0.0)) >= min_score]
+    if accepted is not None:
+        items = [a for a in items if bool(a.get("accepted")) == accepted]
+    start = _decode_cursor(cursor) if cursor else 0
+    page = items[start : start + limit]
+    end = start + len(page)
+    next_cursor = _encode_cursor(end) if end < len(items) else None
+    return {"items": page, "total": len(items), "next_cursor": next_cursor}
+
+
+def _encode_cursor(offset: int) -> str:
+    return base64.urlsafe_b64encode(f"o:{offset}".encode()).decode()
+
+
+def _decode_cursor(cursor: str) -> int:
+    try:
+        text = base64.urlsafe_b64decode(cursor.encode()).decode()
+        if not text.startswith("o:"):
+            raise ValueError(text)
+        return max(0, int(text[2:]))
+    except Exception:  # noqa: BLE001
+        raise ApiError(422, "invalid_cursor", "cursor: pass next_cursor unchanged") from None
+
+
+@router.get(
+    "/{job_id}/alignments/{aid}/preview.png",
+    summary="Aligned floor and ceiling BEVs of both panos, blended, matched W/D/O marked",
+    response_class=Response,
+)
+def alignment_preview(aid: str, job: JobDep, settings: SettingsDep) -> Response:
+    items = load_alignments(result_path(job, settings, "alignments.json"))
+    match = next((a for a in items if str(a.get("id")) == aid), None)
+    if match is None:
+        raise ApiError(404, "not_found", f"no alignment {aid!r} in this job")
+    try:
+        from pipeline import bev
+    except ImportError:
+        bev = None
+    preview = getattr(bev, "hypothesis_preview", None)
+    if preview is None:
+        raise ApiError(
+            501,
+            "not_implemented",
+            "alignment previews need pipeline.bev.hypothesis_preview, not in this build yet",
+        )
+    paths = flow.job_paths(settings, job.id)
+    png = preview(paths.tour, paths.out, match)
+    return Response(png, media_type="image/png")

@@ -1,0 +1,94 @@
+"""Public views of the records (what the API answers and the webhook posts)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field, HttpUrl
+
+from api.core.config import Settings
+from api.db import Job
+from worker.flow import RESULT_FILES, STAGES
+
+
+def iso(value: dt.datetime | None) -> str | None:
+    return None if value is None else value.replace(tzinfo=dt.UTC).isoformat()
+
+
+class IncrementalCreate(BaseModel):
+    """Body of ``POST /v1/jobs`` (JSON) that opens an incremental upload."""
+
+    model_config = {"extra": "forbid"}
+
+    upload: Literal["incremental"]
+    id: str | None = Field(None, description="Client-chosen job id, so a retried create is safe.")
+    options: dict[str, Any] = Field(default_factory=dict)
+    webhook: HttpUrl | None = None
+
+
+class RestartBody(BaseModel):
+    model_config = {"extra": "forbid"}
+
+    from_scratch: bool = Field(False, description="Drop every stage output and start over.")
+
+
+def job_links(job: Job) -> dict[str, str]:
+    base = f"/v1/jobs/{job.id}"
+    links = {"self": base, "cancel": f"{base}/cancel", "restart": f"{base}/restart"}
+    if job.state == "uploading":
+        links.update(panos=f"{base}/panos", commit=f"{base}/commit")
+    if job.state == "succeeded" and job.files_removed_at is None:
+        for name in RESULT_FILES:
+            links[name] = f"{base}/{name}"
+        links["alignments"] = f"{base}/alignments"
+    return links
+
+
+def job_view(job: Job, settings: Settings) -> dict[str, Any]:
+    progress = job.stage_progress or {}
+    timings = job.timings or {}
+    stages = {}
+    for stage in STAGES:
+        fraction = float(progress.get(stage, 0.0))
+        if stage in timings:
+            state = "done"
+        elif job.stage == stage and job.state == "running":
+            state = "running"
+        else:
+            state = "pending"
+        stages[stage] = {
+            "state": state,
+            "progress": round(fraction, 4),
+            "seconds": timings.get(stage, {}).get("seconds"),
+            "count": timings.get(stage, {}).get("count"),
+        }
+    error = None
+    if job.error_code:
+        error = {"code": job.error_code, "message": job.error_message, "stage": job.error_stage}
+    return {
+        "id": job.id,
+        "state": job.state,
+        "stage": job.stage,
+        "progress": round(float(job.progress or 0.0), 4),
+        "stages": stages,
+        "error": error,
+        "options": job.options,
+        "upload": job.upload,
+        "created_at": iso(job.created_at),
+        "committed_at": iso(job.committed_at),
+        "started_at": iso(job.started_at),
+        "finished_at": iso(job.finished_at),
+        "retention_seconds": settings.retention_s,
+        "expires_at": iso(job.expires_at),
+        "files_removed": job.files_removed_at is not None,
+        "webhook": None
+        if not job.webhook
+        else {
+            "url": job.webhook,
+            "attempts": job.webhook_attempts,
+            "delivered_at": iso(job.webhook_delivered_at),
+            "error": job.webhook_error,
+        },
+        "links": job_links(job),
+    }

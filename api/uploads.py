@@ -1,0 +1,290 @@
+"""Checking and storing uploads: images by content, layout JSON, tour zips.
+
+Everything is written into a staging folder first and moved into the job's folder
+in one rename at the end, so a refused upload leaves nothing behind. Single files
+(incremental PUTs) are written to a temporary name and renamed over the target.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import re
+import shutil
+import stat
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+from PIL import Image
+
+from api.core.config import Settings
+from api.errors import ApiError
+
+PANO_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.(jpg|jpeg|png)$", re.IGNORECASE)
+LAYOUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.json$", re.IGNORECASE)
+JOB_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+ZIND_NAME = "zind_data.json"
+JPEG_MAGIC = b"\xff\xd8\xff"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    kind: str  # "jpeg" | "png"
+    width: int
+    height: int
+
+
+def sniff(data: bytes) -> str | None:
+    if data.startswith(JPEG_MAGIC):
+        return "jpeg"
+    if data.startswith(PNG_MAGIC):
+        return "png"
+    return None
+
+
+def check_pano_name(name: str) -> str:
+    if not PANO_NAME.match(name) or ".." in name:
+        raise ApiError(
+            422,
+            "invalid_filename",
+            f"pano name {name!r} is not allowed: use letters, digits, '.', '_' or '-' "
+            "and end it with .jpg, .jpeg or .png",
+            {"filename": name},
+        )
+    return name
+
+
+def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
+    """JPEG or PNG by content, within the size limits, and decodable."""
+    if len(data) > settings.max_image_bytes:
+        raise ApiError(
+            413,
+            "image_too_large",
+            f"{name}: {len(data)} bytes is over the limit of {settings.max_image_bytes} bytes "
+            "per image (PANOPLAN_MAX_IMAGE_BYTES); re-encode it smaller",
+            {"filename": name, "bytes": len(data), "limit": settings.max_image_bytes},
+        )
+    kind = sniff(data)
+    if kind is None:
+        raise ApiError(
+            415,
+            "unsupported_media_type",
+            f"{name}: the content is neither JPEG nor PNG; only JPEG and PNG panoramas are accepted",
+            {"filename": name},
+        )
+    suffix = name.rsplit(".", 1)[-1].lower()
+    if (suffix == "png") != (kind == "png"):
+        raise ApiError(
+            415,
+            "unsupported_media_type",
+            f"{name}: the content is {kind.upper()} but the name ends .{suffix}; rename it",
+            {"filename": name, "content": kind},
+        )
+    try:
+        image = Image.open(io.BytesIO(data))
+        width, height = image.size
+    except Exception as error:  # noqa: BLE001 - any parse failure is the client's file
+        raise ApiError(
+            422,
+            "undecodable_image",
+            f"{name}: cannot be read as {kind.upper()}: {error}",
+            {"filename": name},
+        ) from None
+    if width * height > settings.max_image_pixels:
+        raise ApiError(
+            413,
+            "image_too_large",
+            f"{name}: {width}x{height} is over the limit of {settings.max_image_pixels} pixels "
+            "per image (PANOPLAN_MAX_IMAGE_PIXELS); downscale it",
+            {"filename": name, "width": width, "height": height},
+        )
+    try:
+        if kind == "jpeg":
+            # Decoding at 1/8 scale still reads the whole compressed stream, 10x faster.
+            image.draft("RGB", (max(1, width // 8), max(1, height // 8)))
+        image.load()
+    except Exception as error:  # noqa: BLE001
+        raise ApiError(
+            422,
+            "undecodable_image",
+            f"{name}: the {kind.upper()} data is damaged or truncated ({error}); upload it again",
+            {"filename": name},
+        ) from None
+    return ImageInfo(kind, width, height)
+
+
+def layout_target(name: str) -> str:
+    """Where a layout file goes in the tour: zind_data.json at the root, else horizon_net/."""
+    if name == ZIND_NAME:
+        return ZIND_NAME
+    if not LAYOUT_NAME.match(name) or ".." in name:
+        raise ApiError(
+            422,
+            "invalid_filename",
+            f"layout name {name!r} is not allowed: send zind_data.json or <pano stem>.json",
+            {"filename": name},
+        )
+    return f"horizon_net/{name}"
+
+
+def check_layout(data: bytes, name: str, settings: Settings) -> str:
+    target = layout_target(name)
+    if len(data) > settings.max_layout_bytes:
+        raise ApiError(
+            413,
+            "layout_too_large",
+            f"{name}: {len(data)} bytes is over the limit of {settings.max_layout_bytes} bytes "
+            "per layout file (PANOPLAN_MAX_LAYOUT_BYTES)",
+            {"filename": name},
+        )
+    try:
+        value = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ApiError(
+            415,
+            "unsupported_media_type",
+            f"{name}: not JSON ({error}); layouts are ZInD zind_data.json or HorizonNet JSON",
+            {"filename": name},
+        ) from None
+    if not isinstance(value, dict):
+        raise ApiError(
+            422, "invalid_layout", f"{name}: the JSON must be an object", {"filename": name}
+        )
+    return target
+
+
+def sha256_hex(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class Staging:
+    """A private folder that becomes the job's tour folder in one rename, or vanishes."""
+
+    def __init__(self, settings: Settings):
+        settings.staging_dir.mkdir(parents=True, exist_ok=True)
+        self.root = settings.staging_dir / uuid.uuid4().hex
+        (self.root / "panos").mkdir(parents=True)
+
+    def write(self, relative: str, data: bytes) -> None:
+        path = self.root / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+    def move_to(self, tour_dir: Path) -> None:
+        tour_dir.parent.mkdir(parents=True, exist_ok=True)
+        os.rename(self.root, tour_dir)
+
+    def discard(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _zip_refusal(message: str, name: str | None = None) -> ApiError:
+    return ApiError(422, "unsafe_zip", message, {"entry": name} if name else None)
+
+
+def extract_tour_zip(path: Path, staging: Staging, settings: Settings) -> tuple[int, int]:
+    """Unpack a tour zip into staging, checking every entry; returns (panos, bytes)."""
+    try:
+        archive = zipfile.ZipFile(path)
+    except zipfile.BadZipFile:
+        raise ApiError(415, "unsupported_media_type", "tour: not a zip file") from None
+    with archive:
+        entries = archive.infolist()
+        if len(entries) > settings.max_zip_entries:
+            raise ApiError(
+                413,
+                "zip_too_many_entries",
+                f"tour zip has {len(entries)} entries, over the limit of "
+                f"{settings.max_zip_entries} (PANOPLAN_MAX_ZIP_ENTRIES)",
+            )
+        total = sum(entry.file_size for entry in entries)
+        if total > settings.max_zip_uncompressed_bytes:
+            raise ApiError(
+                413,
+                "zip_too_large",
+                f"tour zip unpacks to {total} bytes, over the limit of "
+                f"{settings.max_zip_uncompressed_bytes} (PANOPLAN_MAX_ZIP_UNCOMPRESSED_BYTES)",
+            )
+        names = []
+        for entry in entries:
+            name = entry.filename
+            mode = entry.external_attr >> 16
+            if stat.S_ISLNK(mode):
+                raise _zip_refusal(f"tour zip entry {name!r} is a link; links are refused", name)
+            pure = PurePosixPath(name.replace("\\", "/"))
+            drive = bool(pure.parts) and ":" in pure.parts[0]  # C:/... on Windows zips
+            if pure.is_absolute() or ".." in pure.parts or drive:
+                raise _zip_refusal(
+                    f"tour zip entry {name!r} escapes the tour directory; "
+                    "use relative paths without '..'",
+                    name,
+                )
+            if not entry.is_dir():
+                names.append((entry, pure))
+        # A zip of the folder itself (tour/panos/...) or of its content (panos/...).
+        tops = {pure.parts[0] for _, pure in names if len(pure.parts) > 1}
+        strip = 1 if len(tops) == 1 and not any(p.parts[0] == "panos" for _, p in names) else 0
+        panos = 0
+        size = 0
+        for entry, pure in names:
+            parts = pure.parts[strip:]
+            if not parts or parts[-1].startswith(".") or "__MACOSX" in parts:
+                continue
+            data = archive.read(entry)
+            size += len(data)
+            if size > settings.max_zip_uncompressed_bytes:
+                raise ApiError(
+                    413, "zip_too_large", "tour zip unpacks to more than its header says"
+                )
+            if len(parts) == 2 and parts[0] == "panos":
+                check_pano_name(parts[1])
+                check_image(data, "/".join(parts), settings)
+                panos += 1
+                if panos > settings.max_panos:
+                    raise too_many_panos(settings, panos)
+                staging.write(f"panos/{parts[1]}", data)
+            elif parts == (ZIND_NAME,):
+                check_layout(data, ZIND_NAME, settings)
+                staging.write(ZIND_NAME, data)
+            elif len(parts) == 2 and parts[0] == "horizon_net":
+                staging.write(check_layout(data, parts[1], settings), data)
+            # Anything else in the zip (READMEs, thumbnails) is ignored.
+        return panos, size
+
+
+def too_many_panos(settings: Settings, count: int) -> ApiError:
+    return ApiError(
+        413,
+        "too_many_panos",
+        f"{count} panoramas is over the limit of {settings.max_panos} per job (PANOPLAN_MAX_PANOS)",
+        {"count": count, "limit": settings.max_panos},
+    )
+
+
+def duplicate_stems(names: list[str]) -> list[str]:
+    seen: dict[str, str] = {}
+    clashes = []
+    for name in names:
+        stem = name.rsplit(".", 1)[0]
+        if stem in seen:
+            clashes.append(f"{seen[stem]} / {name}")
+        seen[stem] = name
+    return clashes

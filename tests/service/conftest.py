@@ -1,0 +1,362 @@
+"""Fixtures for the service tests: tours, databases, Redis, uvicorn and worker processes.
+
+Every process a test starts is stopped by a finalizer, whatever the test's outcome.
+Worker processes run with OMP_NUM_THREADS=1 and a concurrency of 1 (the test
+machine is small and shared).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[2]
+FAKE = "tests.service.fake_pipeline"
+KEY_A = "alice-key-0123456789abcdef"
+KEY_B = "bob-key-0123456789abcdef00"
+KEY_ADMIN = "admin-key-0123456789abcdef"
+KEYS = f"alice:{KEY_A},bob:{KEY_B},admin:{KEY_ADMIN}"
+EXAMPLE_TOUR = ROOT / "examples" / "tour_small"
+
+
+def auth(key: str = KEY_A) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def jpeg_bytes(width: int = 1024, height: int = 512, shade: int = 120) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", (width, height), (shade, 90, 200)).save(buffer, format="JPEG", quality=80)
+    return buffer.getvalue()
+
+
+def png_bytes(width: int = 1024, height: int = 512) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", (width, height), (10, 200, 30)).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def make_tour(root: Path, n: int = 4) -> Path:
+    """A small fake tour: n JPEG panos and a minimal zind_data.json (fake pipeline only)."""
+    (root / "panos").mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        (root / "panos" / f"pano_{i:02d}.jpg").write_bytes(jpeg_bytes(shade=20 * i))
+    (root / "zind_data.json").write_text(json.dumps({"merger": {}}))
+    return root
+
+
+def tour_files(tour: Path) -> list[tuple[str, tuple[str, bytes, str]]]:
+    """Multipart fields of a tour directory: panos and layouts."""
+    files = []
+    for path in sorted((tour / "panos").iterdir()):
+        kind = "image/png" if path.suffix.lower() == ".png" else "image/jpeg"
+        files.append(("panos", (path.name, path.read_bytes(), kind)))
+    if (tour / "zind_data.json").is_file():
+        files.append(
+            (
+                "layouts",
+                ("zind_data.json", (tour / "zind_data.json").read_bytes(), "application/json"),
+            )
+        )
+    for path in (
+        sorted((tour / "horizon_net").glob("*.json")) if (tour / "horizon_net").is_dir() else []
+    ):
+        files.append(("layouts", (path.name, path.read_bytes(), "application/json")))
+    return files
+
+
+def postgres_answers() -> bool:
+    try:
+        import psycopg2
+
+        psycopg2.connect(
+            host="127.0.0.1", port=5432, user="postgres", dbname="test", connect_timeout=2
+        ).close()
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+
+
+HAS_POSTGRES = postgres_answers()
+
+
+class Database:
+    """A uniquely named PostgreSQL database when PostgreSQL answers, else a SQLite file."""
+
+    def __init__(self, folder: Path):
+        self.name = f"panoplan_test_{uuid.uuid4().hex[:12]}"
+        if HAS_POSTGRES:
+            self._admin("CREATE DATABASE " + self.name)
+            self.url = f"postgresql+psycopg2://postgres@127.0.0.1:5432/{self.name}"
+        else:
+            self.url = f"sqlite:///{folder / 'panoplan.db'}"
+
+    @staticmethod
+    def _admin(sql: str) -> None:
+        import psycopg2
+
+        connection = psycopg2.connect(host="127.0.0.1", port=5432, user="postgres", dbname="test")
+        connection.autocommit = True
+        try:
+            connection.cursor().execute(sql)
+        finally:
+            connection.close()
+
+    def drop(self) -> None:
+        if not HAS_POSTGRES:
+            return
+        from api import db
+
+        for key, engine in list(db._engines.items()):
+            if key[1] == self.url:
+                engine.dispose()
+                del db._engines[key]
+        self._admin(f"DROP DATABASE IF EXISTS {self.name} WITH (FORCE)")
+
+
+class RedisServer:
+    """A private redis-server without persistence, so a restart loses every message."""
+
+    def __init__(self, folder: Path):
+        self.port = free_port()
+        self.folder = folder
+        self.process: subprocess.Popen | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        self.process = subprocess.Popen(
+            [
+                "redis-server",
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                str(self.folder),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
+                    return
+            except OSError:
+                time.sleep(0.05)
+        raise RuntimeError("redis-server did not start")
+
+    def stop(self) -> None:
+        if self.process and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        self.process = None
+
+
+def stop_process(process: subprocess.Popen | None, grace: float = 5.0) -> None:
+    if process is None or process.poll() is not None:
+        return
+    process.send_signal(signal.SIGTERM)
+    try:
+        process.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+class Service:
+    """uvicorn on loopback plus Celery worker processes, with one data directory."""
+
+    def __init__(self, folder: Path, broker_url: str | None, database_url: str, **env: str):
+        self.folder = folder
+        self.data_dir = folder / "data"
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": str(ROOT),
+            "PANOPLAN_DATA_DIR": str(self.data_dir),
+            "PANOPLAN_DATABASE_URL": database_url,
+            "PANOPLAN_API_KEYS": KEYS,
+            "PANOPLAN_PIPELINE_MODULE": FAKE,
+            "PANOPLAN_STALL_TIMEOUT_S": "6",
+            "PANOPLAN_RECONCILE_INTERVAL_S": "1",
+            "PANOPLAN_WORKER_HEARTBEAT_S": "1",
+            "PANOPLAN_WORKER_TIMEOUT_S": "5",
+            "PANOPLAN_TOUCH_INTERVAL_S": "0.5",
+            "PANOPLAN_PROGRESS_INTERVAL_S": "0.2",
+            "PANOPLAN_WEBHOOK_BACKOFF_S": "0.2",
+            "PANOPLAN_VERIFY_MIN_CHUNK": "4",
+            "PANOPLAN_VERIFY_CHUNKS": "4",
+            **env,
+        }
+        if broker_url:
+            self.env["PANOPLAN_BROKER_URL"] = broker_url
+        else:
+            self.env.pop("PANOPLAN_BROKER_URL", None)
+        self.api: subprocess.Popen | None = None
+        self.workers: list[subprocess.Popen] = []
+        self.logs = folder / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.client = httpx.Client(base_url=self.base, timeout=30)
+
+    def _log(self, name: str):  # noqa: ANN202
+        return open(self.logs / f"{name}.log", "ab")  # noqa: SIM115 - closed with the process
+
+    def start_api(self) -> None:
+        self.api = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "--factory",
+                "api.main:app_from_env",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+            ],
+            cwd=ROOT,
+            env=self.env,
+            stdout=self._log("api"),
+            stderr=subprocess.STDOUT,
+        )
+        self.wait_for("/healthz", 30)
+
+    def start_worker(self, concurrency: int = 1) -> subprocess.Popen:
+        name = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}@%h"
+        worker = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "celery",
+                "-A",
+                "worker.celery_app",
+                "worker",
+                "--pool",
+                "prefork",
+                "--concurrency",
+                str(concurrency),
+                "--without-gossip",
+                "--without-mingle",
+                "--without-heartbeat",
+                "--loglevel",
+                "INFO",
+                "-n",
+                name,
+            ],
+            cwd=ROOT,
+            env=self.env,
+            stdout=self._log(f"worker{len(self.workers)}"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        self.workers.append(worker)
+        return worker
+
+    def kill_worker(self, worker: subprocess.Popen) -> None:
+        """SIGKILL the worker and its pool children at once (no warm shutdown, no requeue)."""
+        os.killpg(worker.pid, signal.SIGKILL)
+        worker.wait()
+
+    def wait_for(self, path: str, timeout: float) -> httpx.Response:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                answer = self.client.get(path)
+                if answer.status_code == 200:
+                    return answer
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{path} did not answer 200 in {timeout} s; see {self.logs}")
+            time.sleep(0.2)
+
+    def wait_ready(self, timeout: float = 60) -> None:
+        self.wait_for("/readyz", timeout)
+
+    def wait_state(
+        self, job_id: str, states: tuple[str, ...], timeout: float = 90, key: str = KEY_A
+    ) -> dict:
+        deadline = time.monotonic() + timeout
+        while True:
+            job = self.client.get(f"/v1/jobs/{job_id}", headers=auth(key)).json()
+            if job.get("state") in states:
+                return job
+            if time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"job {job_id} is {job.get('state')} after {timeout} s: {job}; logs in {self.logs}"
+                )
+            time.sleep(0.2)
+
+    def stop(self) -> None:
+        self.client.close()
+        for worker in self.workers:
+            if worker.poll() is None:
+                try:
+                    os.killpg(worker.pid, signal.SIGTERM)
+                    worker.wait(timeout=10)
+                except (subprocess.TimeoutExpired, ProcessLookupError):
+                    try:
+                        os.killpg(worker.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    worker.wait()
+        stop_process(self.api)
+
+
+@pytest.fixture
+def tour(tmp_path: Path) -> Path:
+    return make_tour(tmp_path / "tour")
+
+
+@pytest.fixture
+def database(tmp_path: Path) -> Iterator[Database]:
+    db = Database(tmp_path)
+    yield db
+    db.drop()
+
+
+@pytest.fixture
+def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
+    server = RedisServer(tmp_path)
+    server.start()
+    yield server
+    server.stop()
+
+
+def make_service(tmp_path: Path, broker_url: str | None, database: Database, **env: str) -> Service:
+    return Service(tmp_path / f"svc-{uuid.uuid4().hex[:6]}", broker_url, database.url, **env)
+
+
+def remove_tree(path: Path) -> None:
+    shutil.rmtree(path, ignore_errors=True)

@@ -1,0 +1,246 @@
+"""A stand-in for ``pipeline.run`` with the same interface and controllable stage times.
+
+The service tests use it where timing matters (killing a worker in the middle of
+verification, cancelling a running stage) and while the real stages are not in
+main yet. It reads the tour like the real one does (panos/ and the layout files),
+refuses bad input with ``TourError``, and writes the four result files in the
+output contract's format. Stage times come from the environment:
+``PANOPLAN_FAKE_STAGE_S`` (each stage) and ``PANOPLAN_FAKE_CHUNK_S`` (each
+verification chunk).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import tempfile
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pipeline.data import TourError
+from pipeline.options import ReconstructOptions
+
+STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
+Progress = Callable[[str, float], None]
+
+
+def _no_progress(stage: str, fraction: float) -> None:
+    return None
+
+
+def _stage_s() -> float:
+    return float(os.environ.get("PANOPLAN_FAKE_STAGE_S", "0.05"))
+
+
+def _chunk_s() -> float:
+    return float(os.environ.get("PANOPLAN_FAKE_CHUNK_S", "0.1"))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    out_dir: Path
+
+    @property
+    def work_dir(self) -> Path:
+        return self.out_dir / ".work"
+
+    def path(self, name: str) -> Path:
+        return self.work_dir / f"{name}.pkl"
+
+    def done(self, name: str) -> bool:
+        return self.path(name).is_file()
+
+    def save(self, name: str, value: Any) -> None:
+        atomic_write_bytes(self.path(name), pickle.dumps(value))
+
+    def load(self, name: str) -> Any:
+        return pickle.loads(self.path(name).read_bytes())
+
+    def first_unfinished(self) -> str | None:
+        return next((stage for stage in STAGES if not self.done(stage)), None)
+
+    def clear(self) -> None:
+        for path in self.work_dir.glob("*.pkl"):
+            path.unlink()
+
+
+@dataclass(frozen=True)
+class StageResult:
+    stage: str
+    seconds: float
+    count: int
+
+
+def _sleep(seconds: float, stage: str, progress: Progress) -> None:
+    steps = max(1, int(seconds / 0.05))
+    for step in range(steps):
+        time.sleep(seconds / steps)
+        progress(stage, (step + 1) / steps)
+
+
+def _load_tour(tour_dir: Path, options: ReconstructOptions) -> list[str]:
+    panos = sorted(
+        p for p in (tour_dir / "panos").glob("*") if p.suffix.lower() in (".jpg", ".png")
+    )
+    if not panos:
+        raise TourError(f"{tour_dir / 'panos'}: no .jpg or .png panoramas found")
+    if options.layouts == "gt":
+        path = tour_dir / "zind_data.json"
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise TourError(f"{path}: cannot be read: {error}") from None
+        if "merger" not in data:
+            raise TourError(f"{path}: no 'merger' object; is this a ZInD zind_data.json?")
+    return [p.stem for p in panos]
+
+
+def _pairs(pano_ids: list[str]) -> list[tuple[str, str]]:
+    return [(a, b) for i, a in enumerate(pano_ids) for b in pano_ids[i + 1 :]] * 4
+
+
+def run_stage(
+    stage: str,
+    tour_dir: Path | str,
+    workspace: Workspace,
+    options: ReconstructOptions,
+    progress: Progress = _no_progress,
+) -> StageResult:
+    start = time.perf_counter()
+    progress(stage, 0.0)
+    tour_dir = Path(tour_dir)
+    if stage == "layout":
+        value: Any = _load_tour(tour_dir, options)
+    else:
+        pano_ids = workspace.load("layout")
+        _sleep(_stage_s(), stage, progress)
+        if stage == "bev":
+            value = len(pano_ids)
+        elif stage == "hypotheses":
+            value = _pairs(pano_ids)
+        elif stage == "verify":
+            value = [_score(a, b, i) for i, (a, b) in enumerate(workspace.load("hypotheses"))]
+        elif stage in ("posegraph", "stitch"):
+            value = 1
+        else:
+            value = _export(workspace, pano_ids)
+    seconds = time.perf_counter() - start
+    workspace.work_dir.mkdir(parents=True, exist_ok=True)
+    workspace.save(stage, value)
+    count = value if isinstance(value, int) else len(value)
+    progress(stage, 1.0)
+    return StageResult(stage, seconds, count)
+
+
+def _score(a: str, b: str, index: int) -> float:
+    return (zlib.crc32(f"{a}-{b}-{index}".encode()) % 1000) / 1000
+
+
+def verify_chunk(
+    tour_dir: Path | str,
+    workspace: Workspace,
+    options: ReconstructOptions,
+    chunk: int,
+    n_chunks: int,
+) -> int:
+    hypotheses = workspace.load("hypotheses")
+    lo = len(hypotheses) * chunk // n_chunks
+    hi = len(hypotheses) * (chunk + 1) // n_chunks
+    time.sleep(_chunk_s())
+    scores = [_score(a, b, i) for i, (a, b) in enumerate(hypotheses) if lo <= i < hi]
+    workspace.save(f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}", scores)
+    return hi - lo
+
+
+def join_verify(workspace: Workspace, n_chunks: int, seconds: float | None = None) -> StageResult:
+    names = [f"verify.chunk-{c:04d}-of-{n_chunks:04d}" for c in range(n_chunks)]
+    missing = [n for n in names if not workspace.done(n)]
+    if missing:
+        raise RuntimeError(f"verification chunks not finished: {', '.join(missing)}")
+    scores = [s for n in names for s in workspace.load(n)]
+    workspace.save("verify", scores)
+    for name in names:
+        workspace.path(name).unlink(missing_ok=True)
+    return StageResult("verify", seconds or 0.0, len(scores))
+
+
+def _export(workspace: Workspace, pano_ids: list[str]) -> int:
+    out = workspace.out_dir
+    hypotheses = workspace.load("hypotheses")
+    scores = workspace.load("verify")
+    alignments = [
+        {
+            "id": f"h{i:05d}",
+            "pano_a": a,
+            "pano_b": b,
+            "wdo_type": ("door", "window", "opening")[i % 3],
+            "wdo_a": i % 2,
+            "wdo_b": (i + 1) % 2,
+            "rotation_case": 0 if i % 2 == 0 else 180,
+            "relative_pose": {"x": 1.0, "y": 0.5, "yaw_deg": 90.0},
+            "score": scores[i],
+            "accepted": scores[i] >= 0.93,
+            "decision": None,
+        }
+        for i, (a, b) in enumerate(hypotheses)
+    ]
+    alignments.sort(key=lambda item: -item["score"])
+    features = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [float(i), 0.0]},
+            "properties": {"kind": "pano", "pano_id": p, "yaw_deg": 0.0, "component": 0, "room": i},
+        }
+        for i, p in enumerate(pano_ids)
+    ]
+    geojson = {
+        "type": "FeatureCollection",
+        "features": features,
+        "properties": {
+            "units": "meters",
+            "components": [{"component": 0, "panos": pano_ids}],
+            "version": "fake",
+        },
+    }
+    atomic_write_bytes(out / "alignments.json", json.dumps(alignments).encode())
+    atomic_write_bytes(out / "floorplan.geojson", json.dumps(geojson).encode())
+    atomic_write_bytes(out / "report.json", json.dumps({"panos": len(pano_ids)}).encode())
+    atomic_write_bytes(out / "floorplan.png", _tiny_png())
+    return len(features)
+
+
+def _tiny_png() -> bytes:
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.new("RGB", (64, 32), (200, 200, 255)).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def reconstruct(
+    tour_dir: Path | str,
+    out_dir: Path | str,
+    options: ReconstructOptions | None = None,
+    progress: Progress = _no_progress,
+    resume: bool = False,
+) -> dict:
+    options = options or ReconstructOptions()
+    workspace = Workspace(Path(out_dir))
+    for stage in STAGES:
+        run_stage(stage, tour_dir, workspace, options, progress)
+    return json.loads((Path(out_dir) / "report.json").read_text())

@@ -1,0 +1,598 @@
+"""The HTTP API in-process (FastAPI's TestClient): validation, limits, auth, states, results.
+
+No worker runs here: jobs stay queued, their first message waits in the embedded
+(filesystem) broker under the test's data directory.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import stat
+import zipfile
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from api.core.config import Settings
+from api.db import Job, session_scope, utcnow
+from api.main import create_app
+from tests.service.conftest import (
+    FAKE,
+    KEY_A,
+    KEY_ADMIN,
+    KEY_B,
+    KEYS,
+    Database,
+    auth,
+    jpeg_bytes,
+    make_tour,
+    png_bytes,
+    tour_files,
+)
+from worker import flow
+
+
+@pytest.fixture
+def settings(tmp_path: Path, database: Database) -> Settings:
+    return Settings(
+        data_dir=tmp_path / "data",
+        database_url=database.url,
+        api_keys=KEYS,
+        pipeline_module=FAKE,
+    )
+
+
+def client_for(settings: Settings, **changes) -> TestClient:
+    return TestClient(create_app(settings.model_copy(update=changes)))
+
+
+@pytest.fixture
+def client(settings: Settings) -> TestClient:
+    with TestClient(create_app(settings)) as test_client:
+        yield test_client
+
+
+def leftovers(settings: Settings) -> list[Path]:
+    """Files an upload left behind (staging or job folders)."""
+    found = []
+    for folder in (settings.staging_dir, settings.jobs_dir):
+        if folder.exists():
+            found += [p for p in folder.rglob("*") if p.is_file()]
+    return found
+
+
+def create(client: TestClient, tour: Path, options: dict | None = None, key: str = KEY_A, **data):
+    form = {"options": json.dumps(options or {}), **data}
+    return client.post("/v1/jobs", files=tour_files(tour), data=form, headers=auth(key))
+
+
+def assert_error(answer, status: int, code: str, words: str = "") -> dict:
+    assert answer.status_code == status, answer.text
+    error = answer.json()["error"]
+    assert error["code"] == code, error
+    assert words.lower() in error["message"].lower(), error
+    return error
+
+
+# --- options ---------------------------------------------------------------------------
+
+
+def test_options_come_from_the_pipeline_model(client: TestClient) -> None:
+    from pipeline.options import ReconstructOptions
+
+    answer = client.get("/v1/options")
+    assert answer.status_code == 200
+    options = {o["name"]: o for o in answer.json()["options"]}
+    assert set(options) == set(ReconstructOptions.model_fields)
+    assert options["threshold"]["minimum"] == 0.0 and options["threshold"]["maximum"] == 1.0
+    assert options["threshold"]["type"] == "number" and options["threshold"]["nullable"]
+    assert options["layouts"]["enum"] == ["gt", "horizon_net"]
+    assert options["layouts"]["default"] == "gt"
+    assert options["camera_height_m"]["flag"] == "--camera-height-m"
+    assert all(o["help"] for o in options.values())
+
+
+def test_bad_options_are_refused_naming_the_field(
+    client: TestClient, settings: Settings, tour: Path
+) -> None:
+    error = assert_error(
+        create(client, tour, {"threshold": 2}), 422, "invalid_options", "threshold"
+    )
+    assert error["details"][0]["field"] == "options.threshold"
+    error = assert_error(create(client, tour, {"bogus": 1}), 422, "invalid_options", "bogus")
+    assert error["details"][0]["field"] == "options.bogus"
+    answer = client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": {"layouts": "magic"}}, headers=auth()
+    )
+    assert_error(answer, 422, "invalid_options", "options.layouts")
+    assert leftovers(settings) == []
+    assert client.get("/v1/jobs", headers=auth()).json()["jobs"] == []
+
+
+# --- auth ------------------------------------------------------------------------------
+
+
+def test_keys_are_required_and_jobs_are_private(client: TestClient, tour: Path) -> None:
+    answer = client.get("/v1/jobs")
+    assert_error(answer, 401, "unauthorized", "missing API key")
+    assert answer.headers["www-authenticate"] == "Bearer"
+    assert_error(
+        client.get("/v1/jobs", headers=auth("wrong-key-xxxxxxxxxxxx")),
+        401,
+        "unauthorized",
+        "unknown",
+    )
+    job = create(client, tour).json()
+    assert_error(client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)), 404, "not_found")
+    assert_error(client.post(f"/v1/jobs/{job['id']}/cancel", headers=auth(KEY_B)), 404, "not_found")
+    assert_error(client.delete(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)), 404, "not_found")
+    assert client.get("/v1/jobs", headers=auth(KEY_B)).json()["jobs"] == []
+    assert_error(client.get("/v1/jobs?all=true", headers=auth(KEY_B)), 403, "forbidden")
+    everyone = client.get("/v1/jobs?all=true", headers=auth(KEY_ADMIN)).json()["jobs"]
+    assert [j["id"] for j in everyone] == [job["id"]]
+
+
+def test_keys_are_held_hashed(settings: Settings) -> None:
+    app = create_app(settings)
+    held = repr(vars(app.state.keys))
+    assert KEY_A not in held and KEY_B not in held
+    assert app.state.keys.lookup(KEY_A).name == "alice"
+
+
+def test_unsafe_settings_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="VISIBILITY_TIMEOUT"):
+        Settings(
+            stage_hard_time_limit_s=3600, stage_soft_time_limit_s=3000, visibility_timeout_s=3600
+        )
+    with pytest.raises(ValueError, match="SOFT_TIME_LIMIT"):
+        Settings(stage_hard_time_limit_s=100, stage_soft_time_limit_s=100)
+    with pytest.raises(ValueError, match="no API keys"):
+        create_app(Settings(data_dir=tmp_path, api_keys=None, api_keys_file=None))
+    keys_file = tmp_path / "keys"
+    keys_file.write_text("# team\ncarol:carol-key-0123456789abcd\n")
+    app = create_app(Settings(data_dir=tmp_path, api_keys_file=keys_file))
+    assert app.state.keys.lookup("carol-key-0123456789abcd").name == "carol"
+    keys_file.write_text("carol:short\n")
+    with pytest.raises(ValueError, match="shorter than 16"):
+        create_app(Settings(data_dir=tmp_path, api_keys_file=keys_file))
+
+
+# --- one-shot upload -------------------------------------------------------------------
+
+
+def test_one_shot_upload_queues_the_job(client: TestClient, settings: Settings, tour: Path) -> None:
+    answer = create(client, tour, {"threshold": 0.5}, webhook="http://127.0.0.1:9/hook")
+    assert answer.status_code == 202, answer.text
+    job = answer.json()
+    assert answer.headers["location"] == f"/v1/jobs/{job['id']}"
+    assert job["state"] == "queued" and job["options"] == {"threshold": 0.5}
+    assert job["retention_seconds"] == settings.retention_s
+    assert job["webhook"]["url"] == "http://127.0.0.1:9/hook"
+    stored = flow.job_paths(settings, job["id"]).tour
+    assert sorted(p.name for p in (stored / "panos").iterdir()) == sorted(
+        p.name for p in (tour / "panos").iterdir()
+    )
+    assert (stored / "zind_data.json").read_bytes() == (tour / "zind_data.json").read_bytes()
+    assert flow.queue_depth(settings) == 1  # the layout stage's message
+    assert list(settings.staging_dir.iterdir()) == []
+
+
+def test_client_chosen_id_makes_a_retried_create_safe(client: TestClient, tour: Path) -> None:
+    first = create(client, tour, id="house-7")
+    assert first.status_code == 202 and first.json()["id"] == "house-7"
+    again = create(client, tour, id="house-7")
+    assert again.status_code == 200 and again.json()["created_at"] == first.json()["created_at"]
+    assert_error(create(client, tour, key=KEY_B, id="house-7"), 409, "id_taken")
+    assert_error(create(client, tour, id="../etc"), 422, "invalid_id")
+
+
+def test_zip_upload(client: TestClient, settings: Settings, tour: Path) -> None:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for path in sorted(tour.rglob("*")):
+            if path.is_file():
+                archive.write(path, f"my_tour/{path.relative_to(tour)}")
+        archive.writestr("my_tour/README.txt", "ignored")
+    answer = client.post(
+        "/v1/jobs", files={"tour": ("t.zip", buffer.getvalue(), "application/zip")}, headers=auth()
+    )
+    assert answer.status_code == 202, answer.text
+    stored = flow.job_paths(settings, answer.json()["id"]).tour
+    assert len(list((stored / "panos").iterdir())) == 4
+    assert (stored / "zind_data.json").is_file() and not (stored / "README.txt").exists()
+
+
+def _zip(entries: list[tuple[str, bytes]], link: str | None = None) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, data in entries:
+            archive.writestr(name, data)
+        if link:
+            info = zipfile.ZipInfo(link)
+            info.external_attr = (stat.S_IFLNK | 0o777) << 16
+            archive.writestr(info, "/etc/passwd")
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("entries", "link", "status", "code", "words"),
+    [
+        ([("../evil.jpg", b"x")], None, 422, "unsafe_zip", "escapes"),
+        ([("/abs/panos/a.jpg", b"x")], None, 422, "unsafe_zip", "escapes"),
+        ([("panos/a/../../../b.jpg", b"x")], None, 422, "unsafe_zip", "escapes"),
+        ([("zind_data.json", b"{}")], "panos/link.jpg", 422, "unsafe_zip", "link"),
+        ([("panos/a.jpg", b"not an image")], None, 415, "unsupported_media_type", "neither JPEG"),
+        ([(f"panos/p{i}.jpg", b"x") for i in range(12)], None, 413, "zip_too_many_entries", ""),
+        ([("panos/big.jpg", b"\0" * 20000)], None, 413, "zip_too_large", "PANOPLAN_MAX_ZIP"),
+    ],
+)
+def test_unsafe_or_oversized_zips_are_refused(
+    settings: Settings, entries, link, status, code, words
+) -> None:
+    client = client_for(settings, max_zip_entries=10, max_zip_uncompressed_bytes=10000)
+    data = _zip(entries, link)
+    answer = client.post(
+        "/v1/jobs", files={"tour": ("t.zip", data, "application/zip")}, headers=auth()
+    )
+    assert_error(answer, status, code, words)
+    assert leftovers(settings) == []
+    assert not (Path(settings.data_dir).parent / "evil.jpg").exists()
+
+
+def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "t", n=3)
+    small = jpeg_bytes()
+
+    def post(client: TestClient, files, options=None):
+        return client.post(
+            "/v1/jobs", files=files, data={"options": json.dumps(options or {})}, headers=auth()
+        )
+
+    zind = ("layouts", ("zind_data.json", b'{"merger": {}}', "application/json"))
+    cases = [
+        (
+            client_for(settings, max_panos=2),
+            tour_files(tour),
+            413,
+            "too_many_panos",
+            "PANOPLAN_MAX_PANOS",
+        ),
+        (
+            client_for(settings, max_image_bytes=1000),
+            tour_files(tour),
+            413,
+            "image_too_large",
+            "BYTES",
+        ),
+        (
+            client_for(settings, max_image_pixels=1000),
+            tour_files(tour),
+            413,
+            "image_too_large",
+            "PIXELS",
+        ),
+        (
+            client_for(settings, max_upload_bytes=2000),
+            tour_files(tour),
+            413,
+            "upload_too_large",
+            "PANOPLAN_MAX_UPLOAD_BYTES",
+        ),
+        (
+            client_for(settings),
+            [("panos", ("a.jpg", b"GIF89a....", "image/jpeg")), zind],
+            415,
+            "unsupported_media_type",
+            "neither JPEG nor PNG",
+        ),
+        (
+            client_for(settings),
+            [("panos", ("a.png", small, "image/png")), zind],
+            415,
+            "unsupported_media_type",
+            "rename",
+        ),
+        (
+            client_for(settings),
+            [("panos", ("a.jpg", small[: len(small) // 3], "image/jpeg")), zind],
+            422,
+            "undecodable_image",
+            "damaged",
+        ),
+        (
+            client_for(settings),
+            [
+                ("panos", ("a.jpg", small, "image/jpeg")),
+                ("panos", ("a.png", png_bytes(), "image/png")),
+                zind,
+            ],
+            422,
+            "duplicate_pano",
+            "a.jpg",
+        ),
+        (
+            client_for(settings),
+            [
+                ("panos", ("a.jpg", small, "image/jpeg")),
+                ("layouts", ("zind_data.json", b"{nope", "application/json")),
+            ],
+            415,
+            "unsupported_media_type",
+            "not JSON",
+        ),
+        (
+            client_for(settings),
+            [("panos", ("a.jpg", small, "image/jpeg"))],
+            422,
+            "missing_layouts",
+            "zind_data.json",
+        ),
+        (client_for(settings), [("panos", ("../a.jpg", small, "image/jpeg")), zind], 202, None, ""),
+        (
+            client_for(settings),
+            [("panos", (".hidden.jpg", small, "image/jpeg")), zind],
+            422,
+            "invalid_filename",
+            "not allowed",
+        ),
+    ]
+    for client, files, status, code, words in cases:
+        answer = post(client, files)
+        if status == 202:
+            # A path in the filename is reduced to its last part, never followed.
+            assert answer.status_code == 202, answer.text
+            stored = flow.job_paths(settings, answer.json()["id"]).tour
+            assert (stored / "panos" / "a.jpg").is_file()
+            client.delete(f"/v1/jobs/{answer.json()['id']}", headers=auth())
+        else:
+            assert_error(answer, status, code, words)
+        assert leftovers(settings) == [], (code, leftovers(settings))
+    answer = post(client_for(settings), tour_files(tour), {"layouts": "horizon_net"})
+    assert_error(answer, 422, "missing_layouts", "pano_00.jpg")
+    answer = client_for(settings).post(
+        "/v1/jobs", content=b"x", headers={**auth(), "content-type": "text/plain"}
+    )
+    assert_error(answer, 415, "unsupported_media_type", "multipart/form-data")
+
+
+# --- incremental upload ----------------------------------------------------------------
+
+
+def test_incremental_upload(settings: Settings) -> None:
+    client = client_for(settings, max_panos=3)
+    answer = client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": {"seed": 3}}, headers=auth()
+    )
+    assert answer.status_code == 201, answer.text
+    job = answer.json()
+    assert job["state"] == "uploading" and job["links"]["commit"].endswith("/commit")
+    base = f"/v1/jobs/{job['id']}"
+    assert_error(client.post(f"{base}/commit", headers=auth()), 422, "no_panos")
+    image = jpeg_bytes()
+    import hashlib
+
+    digest = hashlib.sha256(image).hexdigest()
+    first = client.put(
+        f"{base}/panos/a.jpg", content=image, headers={**auth(), "Content-SHA256": digest}
+    )
+    assert first.status_code == 201 and first.json()["sha256"] == digest
+    again = client.put(f"{base}/panos/a.jpg", content=image, headers=auth())
+    assert again.status_code == 200 and again.json()["replaced"] is True
+    bad = client.put(
+        f"{base}/panos/b.jpg", content=image, headers={**auth(), "Content-SHA256": "0" * 64}
+    )
+    assert_error(bad, 422, "checksum_mismatch", "send it again")
+    assert_error(
+        client.put(f"{base}/panos/a.png", content=png_bytes(), headers=auth()),
+        409,
+        "duplicate_pano",
+    )
+    assert_error(
+        client.put(f"{base}/panos/c.jpg", content=b"\x89PNG\r\n\x1a\nxx", headers=auth()),
+        415,
+        "unsupported_media_type",
+    )
+    for name in ("b.jpg", "c.jpg"):
+        assert client.put(f"{base}/panos/{name}", content=image, headers=auth()).status_code == 201
+    assert_error(
+        client.put(f"{base}/panos/d.jpg", content=image, headers=auth()), 413, "too_many_panos"
+    )
+    assert client.delete(f"{base}/panos/c.jpg", headers=auth()).status_code == 204
+    assert_error(client.post(f"{base}/commit", headers=auth()), 422, "missing_layouts")
+    layout = client.put(f"{base}/layouts/zind_data.json", content=b'{"merger": {}}', headers=auth())
+    assert layout.status_code == 201 and layout.json()["path"] == "zind_data.json"
+    hn = client.put(f"{base}/layouts/a.json", content=b'{"z0": 1}', headers=auth())
+    assert hn.status_code == 201 and hn.json()["path"] == "horizon_net/a.json"
+    listing = client.get(f"{base}/panos", headers=auth()).json()
+    assert [p["name"] for p in listing["panos"]] == ["a.jpg", "b.jpg"]
+    assert listing["panos"][0]["sha256"] == digest
+    assert {x["path"] for x in listing["layouts"]} == {"zind_data.json", "horizon_net/a.json"}
+    assert_error(
+        client.put(f"{base}/panos/a.jpg", content=image, headers=auth(KEY_B)), 404, "not_found"
+    )
+    committed = client.post(f"{base}/commit", headers=auth())
+    assert committed.status_code == 202 and committed.json()["state"] == "queued"
+    assert_error(client.post(f"{base}/commit", headers=auth()), 409, "wrong_state", "queued")
+    assert_error(
+        client.put(f"{base}/panos/e.jpg", content=image, headers=auth()), 409, "wrong_state"
+    )
+    tour = flow.job_paths(settings, job["id"]).tour
+    assert not [p for p in tour.rglob("*") if p.name.endswith(".part")]
+
+
+def test_incremental_limits(settings: Settings) -> None:
+    client = client_for(settings, max_image_bytes=5000, max_upload_bytes=30000)
+    job = client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth()).json()
+    base = f"/v1/jobs/{job['id']}"
+    assert_error(
+        client.put(f"{base}/panos/a.jpg", content=jpeg_bytes(), headers=auth()),
+        413,
+        "image_too_large",
+    )
+    small = jpeg_bytes(256, 128)
+    count = 0
+    while True:
+        answer = client.put(f"{base}/panos/p{count}.jpg", content=small, headers=auth())
+        if answer.status_code != 201:
+            break
+        count += 1
+    assert_error(answer, 413, "upload_too_large", "PANOPLAN_MAX_UPLOAD_BYTES")
+    assert count == 30000 // len(small)
+    assert_error(
+        client.put(f"{base}/panos/x.gif", content=small, headers=auth()), 422, "invalid_filename"
+    )
+
+
+# --- states ----------------------------------------------------------------------------
+
+
+def test_cancel_restart_delete(client: TestClient, settings: Settings, tour: Path) -> None:
+    job = create(client, tour).json()
+    base = f"/v1/jobs/{job['id']}"
+    assert_error(client.post(f"{base}/restart", headers=auth()), 409, "wrong_state", "queued")
+    cancelled = client.post(f"{base}/cancel", headers=auth())
+    assert cancelled.status_code == 200 and cancelled.json()["state"] == "cancelled"
+    assert cancelled.json()["error"]["code"] == "cancelled"
+    assert cancelled.json()["expires_at"] is not None
+    assert_error(client.post(f"{base}/cancel", headers=auth()), 409, "wrong_state", "cancelled")
+    restarted = client.post(f"{base}/restart", headers=auth())
+    assert restarted.status_code == 202 and restarted.json()["state"] == "queued"
+    assert restarted.json()["error"] is None
+    assert_error(
+        client.get(f"{base}/floorplan.geojson", headers=auth()), 409, "not_ready", "queued"
+    )
+    assert client.delete(base, headers=auth()).status_code == 204
+    assert not flow.job_paths(settings, job["id"]).root.exists()
+    assert_error(client.get(base, headers=auth()), 404, "not_found")
+
+
+def test_list_is_paginated_and_filtered(client: TestClient, tour: Path) -> None:
+    ids = [create(client, tour).json()["id"] for _ in range(5)]
+    client.post(f"/v1/jobs/{ids[0]}/cancel", headers=auth())
+    seen = []
+    cursor = None
+    while True:
+        page = client.get(
+            "/v1/jobs",
+            params={"limit": 2, **({"cursor": cursor} if cursor else {})},
+            headers=auth(),
+        ).json()
+        seen += [j["id"] for j in page["jobs"]]
+        cursor = page["next_cursor"]
+        if not cursor:
+            break
+    assert sorted(seen) == sorted(ids) and len(seen) == 5
+    cancelled = client.get("/v1/jobs?state=cancelled", headers=auth()).json()["jobs"]
+    assert [j["id"] for j in cancelled] == [ids[0]]
+    assert_error(client.get("/v1/jobs?state=done", headers=auth()), 422, "invalid_request", "state")
+
+
+def _fake_success(settings: Settings, job_id: str) -> None:
+    """Write results as the export stage would and mark the job succeeded."""
+    out = flow.job_paths(settings, job_id).out
+    out.mkdir(parents=True, exist_ok=True)
+    alignments = [
+        {
+            "id": f"h{i}",
+            "pano_a": f"p{i % 3}",
+            "pano_b": f"p{i % 3 + 1}",
+            "score": 1 - i / 20,
+            "accepted": i < 5,
+            "decision": None,
+        }
+        for i in range(20)
+    ]
+    (out / "alignments.json").write_text(json.dumps(alignments))
+    (out / "floorplan.geojson").write_text('{"type": "FeatureCollection", "features": []}')
+    (out / "report.json").write_text("{}")
+    (out / "floorplan.png").write_bytes(png_bytes(8, 4))
+    with session_scope(settings.resolved_database_url) as session:
+        job = session.get(Job, job_id)
+        flow.finish_job(settings, session, job, "succeeded")
+
+
+def test_results_and_alignment_pages(client: TestClient, settings: Settings, tour: Path) -> None:
+    job_id = create(client, tour).json()["id"]
+    _fake_success(settings, job_id)
+    base = f"/v1/jobs/{job_id}"
+    geo = client.get(f"{base}/floorplan.geojson", headers=auth())
+    assert geo.status_code == 200 and geo.headers["content-type"] == "application/geo+json"
+    assert client.get(f"{base}/floorplan.png", headers=auth()).content.startswith(b"\x89PNG")
+    assert len(client.get(f"{base}/alignments.json", headers=auth()).json()) == 20
+    items, cursor = [], None
+    while True:
+        params = {"limit": 3, **({"cursor": cursor} if cursor else {})}
+        page = client.get(f"{base}/alignments", params=params, headers=auth()).json()
+        items += page["items"]
+        cursor = page["next_cursor"]
+        if not cursor:
+            break
+    assert [a["id"] for a in items] == [f"h{i}" for i in range(20)]
+    page = client.get(
+        f"{base}/alignments?pano=p1&min_score=0.5&accepted=false", headers=auth()
+    ).json()
+    assert page["items"] and all(
+        "p1" in (a["pano_a"], a["pano_b"]) and a["score"] >= 0.5 and not a["accepted"]
+        for a in page["items"]
+    )
+    assert_error(client.get(f"{base}/alignments?cursor=zzz", headers=auth()), 422, "invalid_cursor")
+    assert_error(
+        client.get(f"{base}/alignments?min_score=3", headers=auth()),
+        422,
+        "invalid_request",
+        "min_score",
+    )
+    assert_error(
+        client.get(f"{base}/alignments/nope/preview.png", headers=auth()), 404, "not_found"
+    )
+    preview = client.get(f"{base}/alignments/h0/preview.png", headers=auth())
+    assert preview.status_code in (200, 501)
+    if preview.status_code == 501:
+        assert_error(preview, 501, "not_implemented", "hypothesis_preview")
+    else:
+        assert preview.content.startswith(b"\x89PNG")
+
+
+def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> None:
+    from api.retention import remove_expired
+
+    client = client_for(settings, retention_s=60)
+    job_id = create(client, tour).json()["id"]
+    _fake_success(settings, job_id)
+    job = client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+    assert job["expires_at"] is not None and job["retention_seconds"] == 60
+    assert remove_expired(settings) == []
+    with session_scope(settings.resolved_database_url) as session:
+        session.get(Job, job_id).expires_at = utcnow()
+    assert remove_expired(settings) == [job_id]
+    assert not flow.job_paths(settings, job_id).root.exists()
+    job = client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+    assert job["files_removed"] is True and "floorplan.png" not in job["links"]
+    assert_error(
+        client.get(f"/v1/jobs/{job_id}/floorplan.png", headers=auth()),
+        410,
+        "files_removed",
+        "retention",
+    )
+
+
+def test_health_ready_metrics(client: TestClient, tour: Path) -> None:
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz")
+    assert ready.status_code == 503
+    checks = ready.json()["checks"]
+    assert checks["broker"]["ok"] and checks["data_dir"]["ok"] and checks["database"]["ok"]
+    assert not checks["workers"]["ok"] and "no worker heartbeat" in checks["workers"]["problem"]
+    create(client, tour)
+    text = client.get("/metrics").text
+    assert 'panoplan_jobs{state="queued"} 1' in text
+    assert "panoplan_queue_depth 1" in text and "panoplan_workers_alive 0" in text
+
+
+def test_openapi_and_error_shape(client: TestClient) -> None:
+    spec = client.get("/openapi.json").json()
+    assert "/v1/jobs/{job_id}/alignments" in spec["paths"]
+    assert "multipart/form-data" in spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]
+    assert_error(client.get("/v1/nothing"), 404, "not_found")

@@ -1,0 +1,312 @@
+"""How a job moves through the stages: dispatch, state changes, stall recovery.
+
+Each step of a job is one broker message carrying (job id, generation, token). The
+job record holds the truth: its ``generation`` (bumped by cancel and restart) and
+its ``dispatch_token`` (replaced by every dispatch) let a stale or duplicate
+message drop itself, so a message delivered twice, a re-dispatch after a lost
+message, or a task left over from before a restart cannot run a stage twice at
+once or resurrect a cancelled job. What the next step is comes from the job's
+workspace on disk (the first unfinished stage), so a job always resumes there.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import importlib
+import logging
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+from sqlalchemy import func, select, update
+
+from api.core.config import Settings
+from api.db import ACTIVE_STATES, Job, VerifyChunk, get_job, session_scope, utcnow
+
+log = logging.getLogger("panoplan.worker")
+
+STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
+# Rough share of the total time of each stage, for one overall progress figure.
+STAGE_WEIGHTS = {
+    "layout": 0.05,
+    "bev": 0.15,
+    "hypotheses": 0.10,
+    "verify": 0.50,
+    "posegraph": 0.10,
+    "stitch": 0.05,
+    "export": 0.05,
+}
+RESULT_FILES = ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json")
+
+
+@dataclass(frozen=True)
+class JobPaths:
+    root: Path
+
+    @property
+    def tour(self) -> Path:
+        return self.root / "tour"
+
+    @property
+    def out(self) -> Path:
+        return self.root / "out"
+
+
+def job_paths(settings: Settings, job_id: str) -> JobPaths:
+    return JobPaths(settings.jobs_dir / job_id)
+
+
+def load_pipeline(settings: Settings) -> ModuleType:
+    return importlib.import_module(settings.pipeline_module)
+
+
+def overall_progress(stage_progress: dict[str, float]) -> float:
+    total = sum(STAGE_WEIGHTS[s] * float(stage_progress.get(s, 0.0)) for s in STAGES)
+    return round(min(1.0, max(0.0, total)), 4)
+
+
+def n_verify_chunks(settings: Settings, n_hypotheses: int) -> int:
+    return max(1, min(settings.verify_chunks, n_hypotheses // settings.verify_min_chunk))
+
+
+def remove_job_files(settings: Settings, job_id: str) -> None:
+    shutil.rmtree(job_paths(settings, job_id).root, ignore_errors=True)
+
+
+_apps: dict[tuple[str, str], object] = {}
+
+
+def _celery(settings: Settings):  # noqa: ANN202 - a Celery app; imported late (the API imports us)
+    """A Celery app for publishing with these settings (the API may hold several in tests)."""
+    from worker.celery_app import ensure_broker_dirs, make_celery
+
+    ensure_broker_dirs(settings)
+    key = (settings.resolved_broker_url, str(settings.broker_dir))
+    if key not in _apps:
+        _apps[key] = make_celery(settings)
+    return _apps[key]
+
+
+def _limits(settings: Settings) -> dict:
+    return {
+        "soft_time_limit": settings.stage_soft_time_limit_s,
+        "time_limit": settings.stage_hard_time_limit_s,
+    }
+
+
+def dispatch(settings: Settings, job_id: str, generation: int | None = None) -> str | None:
+    """Publish the job's next step from its workspace; returns what was sent (or None).
+
+    Committed before publishing, so the task always finds its token in the record. A
+    publish that fails (broker down) is logged, not raised: the reconciler re-dispatches
+    the job once the broker is back.
+    """
+    pipeline = load_pipeline(settings)
+    paths = job_paths(settings, job_id)
+    messages: list[tuple[str, list]] = []
+    with session_scope(settings.resolved_database_url) as session:
+        job = get_job(session, job_id)
+        if job is None or job.state not in ACTIVE_STATES:
+            return None
+        if generation is not None and job.generation != generation:
+            return None
+        workspace = pipeline.Workspace(paths.out)
+        stage = workspace.first_unfinished()
+        token = uuid.uuid4().hex
+        job.dispatch_token = token
+        job.phase = "enqueued"
+        job.touched_at = utcnow()
+        gen = job.generation
+        if stage is None:
+            # Everything is on disk already (a stage finished just before a crash).
+            notify = finish_job(settings, session, job, "succeeded")
+            stage = "finished"
+        if stage == "verify" and job.verify_chunks:
+            n = job.verify_chunks
+            done = set(
+                session.execute(
+                    select(VerifyChunk.chunk).where(
+                        VerifyChunk.job_id == job_id, VerifyChunk.generation == gen
+                    )
+                ).scalars()
+            )
+            missing = [c for c in range(n) if c not in done]
+            if missing:
+                for chunk in missing:
+                    messages.append(("panoplan.verify_chunk", [job_id, gen, token, chunk, n]))
+            else:
+                messages.append(("panoplan.join_verify", [job_id, gen, token, n]))
+        else:
+            messages.append(("panoplan.stage", [job_id, gen, token, stage]))
+    if stage == "finished":
+        if notify:
+            queue_webhook(settings, job_id)
+        return stage
+    app = _celery(settings)
+    try:
+        for name, args in messages:
+            app.send_task(name, args=args, **_limits(settings))
+    except Exception as error:  # noqa: BLE001 - the reconciler recovers from any broker failure
+        log.warning("job %s: could not publish %s (%s); will re-dispatch", job_id, stage, error)
+    return stage
+
+
+def fan_out_verify(settings: Settings, job_id: str, generation: int, n_hypotheses: int) -> None:
+    """Record the chunk count for the job, then dispatch (which sends one task per chunk)."""
+    with session_scope(settings.resolved_database_url) as session:
+        session.execute(
+            update(Job)
+            .where(Job.id == job_id, Job.generation == generation)
+            .values(verify_chunks=n_verify_chunks(settings, n_hypotheses), verify_joiner=None)
+        )
+    dispatch(settings, job_id, generation)
+
+
+def record_chunk(
+    settings: Settings, job_id: str, generation: int, chunk: int, n: int, count: int, seconds: float
+) -> tuple[int, bool]:
+    """Count a finished chunk once; returns (chunks done, whether this task must join).
+
+    Why not a chord: a chord's body never runs once a member fails, and a member that
+    runs twice breaks its count. Here a chunk row per (job, generation, chunk) counts
+    once however often it runs, and a compare-and-set on ``verify_joiner`` picks one
+    joiner (the same chunk again if its task is redelivered mid-join).
+    """
+    url = settings.resolved_database_url
+    with session_scope(url) as session:
+        exists = session.get(VerifyChunk, (job_id, generation, chunk))
+        if exists is None:
+            session.add(
+                VerifyChunk(
+                    job_id=job_id,
+                    generation=generation,
+                    chunk=chunk,
+                    n_chunks=n,
+                    count=count,
+                    seconds=seconds,
+                )
+            )
+    with session_scope(url) as session:
+        done = session.execute(
+            select(func.count())
+            .select_from(VerifyChunk)
+            .where(VerifyChunk.job_id == job_id, VerifyChunk.generation == generation)
+        ).scalar_one()
+        job = session.execute(select(Job).where(Job.id == job_id).with_for_update()).scalar_one()
+        progress = dict(job.stage_progress or {})
+        progress["verify"] = round(done / n, 4)
+        job.stage_progress = progress
+        job.progress = overall_progress(progress)
+        if done < n:
+            return done, False
+        claimed = session.execute(
+            update(Job)
+            .where(
+                Job.id == job_id,
+                Job.generation == generation,
+                (Job.verify_joiner.is_(None)) | (Job.verify_joiner == chunk),
+            )
+            .values(verify_joiner=chunk)
+        ).rowcount
+        return done, claimed == 1
+
+
+def chunk_seconds(settings: Settings, job_id: str, generation: int) -> float:
+    with session_scope(settings.resolved_database_url) as session:
+        return float(
+            session.execute(
+                select(func.coalesce(func.sum(VerifyChunk.seconds), 0.0)).where(
+                    VerifyChunk.job_id == job_id, VerifyChunk.generation == generation
+                )
+            ).scalar_one()
+        )
+
+
+def finish_job(
+    settings: Settings,
+    session,  # noqa: ANN001 - a Session already inside a transaction
+    job: Job,
+    state: str,
+    code: str | None = None,
+    message: str | None = None,
+    stage: str | None = None,
+) -> bool:
+    """Mark the job ended; returns whether its webhook must be queued (after the commit)."""
+    now = utcnow()
+    job.state = state
+    job.finished_at = now
+    job.expires_at = now + dt.timedelta(seconds=settings.retention_s)
+    job.phase = None
+    if state == "succeeded":
+        job.progress = 1.0
+        job.stage = None
+    else:
+        job.error_code = code
+        job.error_message = message
+        job.error_stage = stage
+    if job.webhook and not job.webhook_sent:
+        job.webhook_sent = True
+        return True
+    return False
+
+
+def queue_webhook(settings: Settings, job_id: str) -> None:
+    try:
+        _celery(settings).send_task("panoplan.webhook", args=[job_id])
+    except Exception as error:  # noqa: BLE001
+        log.warning("job %s: could not queue its webhook: %s", job_id, error)
+
+
+def queue_depth(settings: Settings) -> int:
+    """Messages waiting in the broker (all priorities); raises when the broker is unreachable."""
+    if settings.embedded_broker:
+        folder = settings.broker_dir / "queue"
+        return sum(1 for p in folder.glob("*.panoplan.msg")) if folder.is_dir() else 0
+    import redis
+
+    client = redis.Redis.from_url(settings.resolved_broker_url, socket_timeout=2)
+    try:
+        keys = ["panoplan"] + [f"panoplan\x06\x16{p}" for p in range(1, 10)]
+        return int(sum(client.llen(k) for k in keys))
+    finally:
+        client.close()
+
+
+def reconcile(settings: Settings) -> list[str]:
+    """Re-dispatch the jobs whose message was lost (broker flushed) or whose worker died.
+
+    A job is stalled when nothing touched it for ``stall_timeout_s`` while a task was
+    executing it (the worker is gone), or while it waited with an empty queue (the
+    message is gone). The compare-and-set on ``touched_at`` keeps two workers'
+    reconcilers from both re-dispatching it.
+    """
+    cutoff = utcnow() - dt.timedelta(seconds=settings.stall_timeout_s)
+    with session_scope(settings.resolved_database_url) as session:
+        rows = session.execute(
+            select(Job.id, Job.phase, Job.touched_at).where(
+                Job.state.in_(ACTIVE_STATES), Job.touched_at < cutoff
+            )
+        ).all()
+    if not rows:
+        return []
+    depth: int | None = None
+    redone = []
+    for job_id, phase, touched in rows:
+        if phase != "executing":
+            if depth is None:
+                depth = queue_depth(settings)
+            if depth > 0:
+                continue  # its message is most likely still waiting its turn
+        with session_scope(settings.resolved_database_url) as session:
+            won = session.execute(
+                update(Job)
+                .where(Job.id == job_id, Job.touched_at == touched)
+                .values(touched_at=utcnow(), redispatches=Job.redispatches + 1)
+            ).rowcount
+        if won == 1:
+            log.warning("job %s stalled (%s); re-dispatching", job_id, phase)
+            dispatch(settings, job_id)
+            redone.append(job_id)
+    return redone

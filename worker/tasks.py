@@ -1,0 +1,401 @@
+"""Celery tasks: one per stage step, over a job id. They only call the pipeline's functions.
+
+Every task starts by claiming its step in the job record (generation and dispatch
+token must match), so a duplicate, stale or cancelled message does nothing. While
+it runs, a watchdog thread touches the record (so the reconciler knows the task is
+alive) and stops the stage promptly when the job is cancelled.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from celery import signals
+from celery.exceptions import SoftTimeLimitExceeded
+from sqlalchemy import update
+from sqlalchemy.exc import OperationalError as DBOperationalError
+
+from api.core.config import Settings, get_settings
+from api.db import ACTIVE_STATES, Job, StageRun, WorkerBeat, get_job, session_scope, utcnow
+from worker import flow
+from worker.celery_app import celery_app
+
+log = logging.getLogger("panoplan.worker")
+
+# Errors worth a retry: the database or the broker was briefly away. Bad input and bugs
+# are not retried.
+TRANSIENT = (DBOperationalError, ConnectionError, TimeoutError)
+
+
+class JobCancelled(Exception):
+    """Raised inside a running stage when its job was cancelled, restarted or deleted."""
+
+
+class StepRun:
+    """One task's claim on one step of a job."""
+
+    def __init__(self, settings: Settings, job_id: str, generation: int, token: str, stage: str):
+        self.settings = settings
+        self.url = settings.resolved_database_url
+        self.job_id = job_id
+        self.generation = generation
+        self.token = token
+        self.stage = stage
+        self.options: dict = {}
+        self.cancelled = threading.Event()
+        self._last_progress = 0.0
+        self._lock = threading.Lock()
+        self._active = False
+
+    def begin(self) -> bool:
+        now = utcnow()
+        with session_scope(self.url) as session:
+            claimed = session.execute(
+                update(Job)
+                .where(
+                    Job.id == self.job_id,
+                    Job.generation == self.generation,
+                    Job.dispatch_token == self.token,
+                    Job.state.in_(ACTIVE_STATES),
+                )
+                .values(state="running", stage=self.stage, phase="executing", touched_at=now)
+            ).rowcount
+            if claimed != 1:
+                return False
+            job = get_job(session, self.job_id)
+            if job.started_at is None:
+                job.started_at = now
+            self.options = dict(job.options or {})
+        return True
+
+    def _still_ours(self) -> bool:
+        with session_scope(self.url) as session:
+            job = get_job(session, self.job_id)
+            return job is not None and job.generation == self.generation and job.state == "running"
+
+    @contextmanager
+    def watch(self) -> Iterator[None]:
+        """Touch the record while the body runs; interrupt the body when the job is cancelled."""
+        target = threading.get_ident()
+        stop = threading.Event()
+
+        def loop() -> None:
+            last_touch = time.monotonic()
+            while not stop.wait(0.5):
+                try:
+                    if not self._still_ours():
+                        self.cancelled.set()
+                        with self._lock:
+                            if self._active:
+                                # Raise JobCancelled in the task's thread at its next bytecode.
+                                ctypes.pythonapi.PyThreadState_SetAsyncExc(
+                                    ctypes.c_ulong(target), ctypes.py_object(JobCancelled)
+                                )
+                        return
+                    if time.monotonic() - last_touch >= self.settings.touch_interval_s:
+                        self.touch()
+                        last_touch = time.monotonic()
+                except Exception as error:  # noqa: BLE001 - a missed touch is harmless
+                    log.debug("watchdog of job %s: %s", self.job_id, error)
+
+        thread = threading.Thread(target=loop, name=f"watch-{self.job_id}", daemon=True)
+        with self._lock:
+            self._active = True
+        thread.start()
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._active = False
+            stop.set()
+            thread.join(timeout=5)
+        if self.cancelled.is_set():
+            raise JobCancelled()
+
+    def touch(self) -> None:
+        with session_scope(self.url) as session:
+            session.execute(
+                update(Job)
+                .where(Job.id == self.job_id, Job.generation == self.generation)
+                .values(touched_at=utcnow(), phase="executing")
+            )
+
+    def touch_enqueued(self) -> None:
+        """This task is done; the job's next steps wait in the queue."""
+        with session_scope(self.url) as session:
+            session.execute(
+                update(Job)
+                .where(Job.id == self.job_id, Job.generation == self.generation)
+                .values(touched_at=utcnow(), phase="enqueued")
+            )
+
+    def progress(self, stage: str, fraction: float) -> None:
+        if self.cancelled.is_set():
+            raise JobCancelled()
+        now = time.monotonic()
+        if fraction < 1.0 and now - self._last_progress < self.settings.progress_interval_s:
+            return  # throttle: at most one write per progress_interval_s
+        self._last_progress = now
+        with session_scope(self.url) as session:
+            job = get_job(session, self.job_id)
+            if job is None or job.generation != self.generation:
+                return
+            values = dict(job.stage_progress or {})
+            values[stage] = round(float(fraction), 4)
+            job.stage_progress = values
+            job.progress = flow.overall_progress(values)
+            job.touched_at = utcnow()
+
+    def stage_done(self, stage: str, seconds: float, count: int) -> None:
+        with session_scope(self.url) as session:
+            job = get_job(session, self.job_id)
+            if job is None or job.generation != self.generation:
+                raise JobCancelled()
+            timings = dict(job.timings or {})
+            timings[stage] = {"seconds": round(seconds, 4), "count": int(count)}
+            job.timings = timings
+            values = dict(job.stage_progress or {})
+            values[stage] = 1.0
+            job.stage_progress = values
+            job.progress = flow.overall_progress(values)
+            job.phase = "enqueued"
+            job.touched_at = utcnow()
+            session.add(StageRun(job_id=self.job_id, stage=stage, seconds=seconds))
+
+    def fail(self, code: str, message: str) -> None:
+        log.warning("job %s failed in %s: %s: %s", self.job_id, self.stage, code, message)
+        notify = False
+        with session_scope(self.url) as session:
+            job = get_job(session, self.job_id)
+            if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
+                return
+            notify = flow.finish_job(
+                self.settings, session, job, "failed", code, message, self.stage
+            )
+        if notify:
+            flow.queue_webhook(self.settings, self.job_id)
+
+    def succeed(self) -> None:
+        notify = False
+        with session_scope(self.url) as session:
+            job = get_job(session, self.job_id)
+            if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
+                return
+            notify = flow.finish_job(self.settings, session, job, "succeeded")
+        if notify:
+            flow.queue_webhook(self.settings, self.job_id)
+
+
+def _options(run: StepRun):  # noqa: ANN202
+    from pipeline.options import ReconstructOptions
+
+    return ReconstructOptions.model_validate(run.options)
+
+
+def _handle_error(task, run: StepRun, error: BaseException) -> str:  # noqa: ANN001
+    from pipeline.data import TourError
+
+    if isinstance(error, JobCancelled):
+        return "cancelled"
+    if isinstance(error, TourError):
+        run.fail("invalid_tour", str(error))
+        return "failed"
+    if isinstance(error, SoftTimeLimitExceeded):
+        run.fail(
+            "stage_timeout",
+            f"stage {run.stage} ran past its time limit of "
+            f"{run.settings.stage_soft_time_limit_s} s (PANOPLAN_STAGE_SOFT_TIME_LIMIT_S)",
+        )
+        return "failed"
+    if isinstance(error, TRANSIENT) and task.request.retries < run.settings.task_retries:
+        log.warning("job %s: transient error in %s, retrying: %s", run.job_id, run.stage, error)
+        raise task.retry(exc=error, countdown=2**task.request.retries)
+    log.exception("job %s: stage %s failed", run.job_id, run.stage, exc_info=error)
+    run.fail("stage_error", f"{run.stage}: {type(error).__name__}: {error}")
+    return "failed"
+
+
+@celery_app.task(name="panoplan.stage", bind=True)
+def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> str:  # noqa: ANN001
+    settings = get_settings()
+    run = StepRun(settings, job_id, generation, token, stage)
+    if not run.begin():
+        return "dropped"
+    try:
+        pipeline = flow.load_pipeline(settings)
+        paths = flow.job_paths(settings, job_id)
+        workspace = pipeline.Workspace(paths.out)
+        with run.watch():
+            if workspace.done(stage):
+                seconds, count = 0.0, None  # finished before a crash; keep its timing
+            else:
+                result = pipeline.run_stage(
+                    stage, paths.tour, workspace, _options(run), run.progress
+                )
+                seconds, count = result.seconds, result.count
+        if count is None:
+            count = _known_count(run, workspace, stage)
+        run.stage_done(stage, seconds, count)
+        if stage == "export":
+            run.succeed()
+        elif stage == "hypotheses":
+            flow.fan_out_verify(settings, job_id, generation, count)
+        else:
+            flow.dispatch(settings, job_id, generation)
+        return "done"
+    except BaseException as error:  # noqa: BLE001 - sorted by _handle_error
+        if not isinstance(error, Exception | JobCancelled | SoftTimeLimitExceeded):
+            raise
+        return _handle_error(self, run, error)
+
+
+def _known_count(run: StepRun, workspace, stage: str) -> int:  # noqa: ANN001
+    with session_scope(run.url) as session:
+        job = get_job(session, run.job_id)
+        known = (job.timings or {}).get(stage, {}).get("count") if job else None
+    if known is not None:
+        return int(known)
+    value = workspace.load(stage)
+    try:
+        return len(value)
+    except TypeError:
+        return 0
+
+
+@celery_app.task(name="panoplan.verify_chunk", bind=True)
+def verify_chunk_task(  # noqa: ANN001
+    self, job_id: str, generation: int, token: str, chunk: int, n_chunks: int
+) -> str:
+    settings = get_settings()
+    run = StepRun(settings, job_id, generation, token, "verify")
+    if not run.begin():
+        return "dropped"
+    try:
+        pipeline = flow.load_pipeline(settings)
+        paths = flow.job_paths(settings, job_id)
+        workspace = pipeline.Workspace(paths.out)
+        name = f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}"
+        start = time.perf_counter()
+        with run.watch():
+            count = 0
+            if not workspace.done(name) and not workspace.done("verify"):
+                count = pipeline.verify_chunk(paths.tour, workspace, _options(run), chunk, n_chunks)
+        seconds = time.perf_counter() - start
+        done, must_join = flow.record_chunk(
+            settings, job_id, generation, chunk, n_chunks, count, seconds
+        )
+        if must_join:
+            _join(run, pipeline, workspace, n_chunks)
+        else:
+            run.touch_enqueued()
+        return "done"
+    except BaseException as error:  # noqa: BLE001
+        if not isinstance(error, Exception | JobCancelled | SoftTimeLimitExceeded):
+            raise
+        return _handle_error(self, run, error)
+
+
+def _join(run: StepRun, pipeline, workspace, n_chunks: int) -> None:  # noqa: ANN001
+    if not workspace.done("verify"):
+        seconds = flow.chunk_seconds(run.settings, run.job_id, run.generation)
+        result = pipeline.join_verify(workspace, n_chunks, seconds)
+        seconds, count = result.seconds, result.count
+    else:
+        seconds, count = 0.0, _known_count(run, workspace, "verify")
+    run.stage_done("verify", seconds, count)
+    flow.dispatch(run.settings, run.job_id, run.generation)
+
+
+@celery_app.task(name="panoplan.join_verify", bind=True)
+def join_verify_task(self, job_id: str, generation: int, token: str, n_chunks: int) -> str:  # noqa: ANN001
+    """Only sent by a re-dispatch: every chunk counted but the join never finished."""
+    settings = get_settings()
+    run = StepRun(settings, job_id, generation, token, "verify")
+    if not run.begin():
+        return "dropped"
+    try:
+        pipeline = flow.load_pipeline(settings)
+        workspace = pipeline.Workspace(flow.job_paths(settings, job_id).out)
+        _join(run, pipeline, workspace, n_chunks)
+        return "done"
+    except Exception as error:  # noqa: BLE001
+        return _handle_error(self, run, error)
+
+
+@celery_app.task(name="panoplan.webhook", bind=True, max_retries=None)
+def webhook_task(self, job_id: str) -> str:  # noqa: ANN001
+    """POST the ended job's record to its webhook, retried with exponential back-off."""
+    import httpx
+
+    from api.schemas import job_view
+
+    settings = get_settings()
+    url = settings.resolved_database_url
+    with session_scope(url) as session:
+        job = get_job(session, job_id)
+        if job is None or not job.webhook or job.webhook_delivered_at is not None:
+            return "nothing to do"
+        payload = {"event": f"job.{job.state}", "job": job_view(job, settings)}
+        target = job.webhook
+        job.webhook_attempts = (job.webhook_attempts or 0) + 1
+        attempts = job.webhook_attempts
+    error: str | None = None
+    try:
+        answer = httpx.post(target, json=payload, timeout=settings.webhook_timeout_s)
+        if answer.status_code >= 300:
+            error = f"HTTP {answer.status_code}"
+    except httpx.HTTPError as failure:
+        error = f"{type(failure).__name__}: {failure}"
+    with session_scope(url) as session:
+        job = get_job(session, job_id)
+        if job is not None:
+            job.webhook_error = error
+            if error is None:
+                job.webhook_delivered_at = utcnow()
+    if error is None:
+        return "delivered"
+    if attempts > settings.webhook_retries:
+        return "gave up"
+    raise self.retry(countdown=settings.webhook_backoff_s * 2 ** (attempts - 1), max_retries=None)
+
+
+# --- worker process: heartbeat and reconciler -------------------------------------------
+
+_beat_stop = threading.Event()
+
+
+def _beat_loop(settings: Settings, hostname: str) -> None:
+    last_reconcile = 0.0
+    while not _beat_stop.is_set():
+        try:
+            with session_scope(settings.resolved_database_url) as session:
+                beat = session.get(WorkerBeat, hostname)
+                if beat is None:
+                    session.add(WorkerBeat(hostname=hostname, seen_at=utcnow(), pid=0))
+                else:
+                    beat.seen_at = utcnow()
+            if time.monotonic() - last_reconcile >= settings.reconcile_interval_s:
+                last_reconcile = time.monotonic()
+                flow.reconcile(settings)
+        except Exception as error:  # noqa: BLE001 - keep beating through outages
+            log.warning("heartbeat/reconcile: %s", error)
+        _beat_stop.wait(min(settings.worker_heartbeat_s, settings.reconcile_interval_s))
+
+
+@signals.worker_ready.connect
+def _start_beat(sender=None, **_kwargs) -> None:  # noqa: ANN001
+    settings = get_settings()
+    hostname = getattr(sender, "hostname", None) or socket.gethostname()
+    _beat_stop.clear()
+    threading.Thread(target=_beat_loop, args=(settings, hostname), daemon=True).start()
+
+
+@signals.worker_shutdown.connect
+def _stop_beat(**_kwargs) -> None:
+    _beat_stop.set()
