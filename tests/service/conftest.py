@@ -55,12 +55,15 @@ def png_bytes(width: int = 1024, height: int = 512) -> bytes:
     return buffer.getvalue()
 
 
-def make_tour(root: Path, n: int = 4) -> Path:
-    """A small fake tour: n JPEG panos and a minimal zind_data.json (fake pipeline only)."""
+def make_tour(root: Path, n: int = 4, **fake_timing: float) -> Path:
+    """A small fake tour: n JPEG panos and a minimal zind_data.json (fake pipeline only).
+
+    ``fake_timing`` sets the fake pipeline's stage times for this tour (stage_s, chunk_s, bev...).
+    """
     (root / "panos").mkdir(parents=True, exist_ok=True)
     for i in range(n):
         (root / "panos" / f"pano_{i:02d}.jpg").write_bytes(jpeg_bytes(shade=20 * i))
-    (root / "zind_data.json").write_text(json.dumps({"merger": {}}))
+    (root / "zind_data.json").write_text(json.dumps({"merger": {}, "fake": fake_timing}))
     return root
 
 
@@ -360,3 +363,64 @@ def make_service(tmp_path: Path, broker_url: str | None, database: Database, **e
 
 def remove_tree(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)
+
+
+def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY_A) -> dict:
+    """Download every result of a succeeded job and check it against the output contract."""
+    assert job["state"] == "succeeded", job
+    assert job["progress"] == 1.0 and job["error"] is None
+    assert all(s["state"] == "done" and s["seconds"] is not None for s in job["stages"].values())
+    base = f"/v1/jobs/{job['id']}"
+    pano_ids = sorted(p.stem for p in (tour / "panos").iterdir())
+
+    geo = client.get(f"{base}/floorplan.geojson", headers=auth(key))
+    assert geo.status_code == 200 and geo.headers["content-type"].startswith("application/geo+json")
+    collection = geo.json()
+    assert collection["type"] == "FeatureCollection"
+    assert collection["properties"]["units"] == "meters"
+    assert isinstance(collection["properties"]["components"], list)
+    panos = [f for f in collection["features"] if f["properties"]["kind"] == "pano"]
+    assert sorted(f["properties"]["pano_id"] for f in panos) == pano_ids  # each exactly once
+
+    png = client.get(f"{base}/floorplan.png", headers=auth(key))
+    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+    image = Image.open(io.BytesIO(png.content))
+    image.load()
+    assert image.size[0] > 0 and image.size[1] > 0
+
+    alignments = client.get(f"{base}/alignments.json", headers=auth(key)).json()
+    assert isinstance(alignments, list)
+    fields = {
+        "id",
+        "pano_a",
+        "pano_b",
+        "wdo_type",
+        "wdo_a",
+        "wdo_b",
+        "rotation_case",
+        "relative_pose",
+        "score",
+        "accepted",
+        "decision",
+    }
+    for item in alignments:
+        assert fields <= set(item), set(item) ^ fields
+        assert 0.0 <= item["score"] <= 1.0 and item["wdo_type"] in ("door", "window", "opening")
+        assert {item["pano_a"], item["pano_b"]} <= set(pano_ids)
+    scores = [a["score"] for a in alignments]
+    assert scores == sorted(scores, reverse=True)
+
+    # The paginated view walks the same list.
+    seen, cursor = [], None
+    while True:
+        params = {"limit": 7, **({"cursor": cursor} if cursor else {})}
+        page = client.get(f"{base}/alignments", params=params, headers=auth(key)).json()
+        seen += [a["id"] for a in page["items"]]
+        cursor = page["next_cursor"]
+        if not cursor:
+            break
+    assert seen == [a["id"] for a in alignments]
+
+    report = client.get(f"{base}/report.json", headers=auth(key))
+    assert report.status_code == 200 and isinstance(report.json(), dict)
+    return {"geojson": collection, "alignments": alignments, "report": report.json()}

@@ -4,9 +4,9 @@ The service tests use it where timing matters (killing a worker in the middle of
 verification, cancelling a running stage) and while the real stages are not in
 main yet. It reads the tour like the real one does (panos/ and the layout files),
 refuses bad input with ``TourError``, and writes the four result files in the
-output contract's format. Stage times come from the environment:
-``PANOPLAN_FAKE_STAGE_S`` (each stage) and ``PANOPLAN_FAKE_CHUNK_S`` (each
-verification chunk).
+output contract's format. Stage times come from a ``"fake"`` object in the
+tour's zind_data.json (``{"stage_s": 1, "bev": 5, "chunk_s": 2}``), else from
+``PANOPLAN_FAKE_STAGE_S`` / ``PANOPLAN_FAKE_CHUNK_S``.
 """
 
 from __future__ import annotations
@@ -33,12 +33,23 @@ def _no_progress(stage: str, fraction: float) -> None:
     return None
 
 
-def _stage_s() -> float:
-    return float(os.environ.get("PANOPLAN_FAKE_STAGE_S", "0.05"))
+def _timing(tour_dir: Path) -> dict:
+    """Per-tour stage times: a ``"fake"`` object in zind_data.json (tests only)."""
+    try:
+        return json.loads((tour_dir / "zind_data.json").read_text()).get("fake", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
-def _chunk_s() -> float:
-    return float(os.environ.get("PANOPLAN_FAKE_CHUNK_S", "0.1"))
+def _stage_s(tour_dir: Path, stage: str) -> float:
+    timing = _timing(tour_dir)
+    default = float(os.environ.get("PANOPLAN_FAKE_STAGE_S", "0.05"))
+    return float(timing.get(stage, timing.get("stage_s", default)))
+
+
+def _chunk_s(tour_dir: Path) -> float:
+    default = float(os.environ.get("PANOPLAN_FAKE_CHUNK_S", "0.1"))
+    return float(_timing(tour_dir).get("chunk_s", default))
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -126,7 +137,7 @@ def run_stage(
         value: Any = _load_tour(tour_dir, options)
     else:
         pano_ids = workspace.load("layout")
-        _sleep(_stage_s(), stage, progress)
+        _sleep(_stage_s(tour_dir, stage), stage, progress)
         if stage == "bev":
             value = len(pano_ids)
         elif stage == "hypotheses":
@@ -159,7 +170,7 @@ def verify_chunk(
     hypotheses = workspace.load("hypotheses")
     lo = len(hypotheses) * chunk // n_chunks
     hi = len(hypotheses) * (chunk + 1) // n_chunks
-    time.sleep(_chunk_s())
+    time.sleep(_chunk_s(Path(tour_dir)))
     scores = [_score(a, b, i) for i, (a, b) in enumerate(hypotheses) if lo <= i < hi]
     workspace.save(f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}", scores)
     return hi - lo

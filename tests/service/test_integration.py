@@ -1,0 +1,306 @@
+"""The service over real HTTP: uvicorn on loopback, Celery worker processes, a real Redis.
+
+The stack of the first tests is shared by the module (starting processes is the
+slow part); the crash tests (SIGKILL'd worker, Redis restart) get their own.
+"""
+
+from __future__ import annotations
+
+import http.server
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.service.conftest import (
+    KEY_A,
+    KEY_B,
+    Database,
+    RedisServer,
+    Service,
+    auth,
+    jpeg_bytes,
+    make_tour,
+    tour_files,
+    validate_results,
+)
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    folder = tmp_path_factory.mktemp("stack")
+    database = Database(folder)
+    redis = RedisServer(folder)
+    redis.start()
+    service = Service(folder / "svc", redis.url, database.url)
+    try:
+        service.start_api()
+        service.start_worker(concurrency=2)
+        service.wait_ready(60)
+        yield service
+    finally:
+        service.stop()
+        redis.stop()
+        database.drop()
+
+
+def submit(
+    service: Service, tour: Path, options: dict | None = None, key: str = KEY_A, **data
+) -> dict:
+    answer = service.client.post(
+        "/v1/jobs",
+        files=tour_files(tour),
+        data={"options": json.dumps(options or {}), **data},
+        headers=auth(key),
+    )
+    assert answer.status_code == 202, answer.text
+    return answer.json()
+
+
+def wait_stage(service: Service, job_id: str, stage: str, timeout: float = 30) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = service.client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+        if job["state"] == "running" and job["stage"] == stage:
+            return job
+        assert job["state"] in ("queued", "running"), job
+        time.sleep(0.1)
+    raise TimeoutError(f"job {job_id} never ran {stage}")
+
+
+def test_one_shot_job_runs_to_the_end(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=5, stage_s=0.3)
+    job = submit(stack, tour, {"seed": 1})
+    progress = []
+    while job["state"] not in ("succeeded", "failed"):
+        time.sleep(0.1)
+        job = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+        progress.append(job["progress"])
+    assert progress == sorted(progress), "overall progress never goes back"
+    assert any(0 < p < 1 for p in progress), "progress is reported during the job"
+    results = validate_results(stack.client, job, tour)
+    assert job["stages"]["verify"]["count"] == len(results["alignments"])
+    assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)).status_code == 404
+    assert (
+        stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B)).status_code
+        == 404
+    )
+    metrics = stack.client.get("/metrics").text
+    assert 'panoplan_stage_duration_seconds_count{stage="verify"}' in metrics
+    assert "panoplan_workers_alive 1" in metrics
+
+
+def test_incremental_job_runs_to_the_end(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=4)
+    created = stack.client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth())
+    assert created.status_code == 201
+    base = f"/v1/jobs/{created.json()['id']}"
+    for path in sorted((tour / "panos").iterdir()):
+        data = path.read_bytes()
+        import hashlib
+
+        answer = stack.client.put(
+            f"{base}/panos/{path.name}",
+            content=data,
+            headers={**auth(), "Content-SHA256": hashlib.sha256(data).hexdigest()},
+        )
+        assert answer.status_code == 201, answer.text
+    # A retried PUT (flaky network) replaces, never duplicates.
+    first = sorted((tour / "panos").iterdir())[0]
+    assert (
+        stack.client.put(
+            f"{base}/panos/{first.name}", content=first.read_bytes(), headers=auth()
+        ).status_code
+        == 200
+    )
+    layout = (tour / "zind_data.json").read_bytes()
+    assert (
+        stack.client.put(
+            f"{base}/layouts/zind_data.json", content=layout, headers=auth()
+        ).status_code
+        == 201
+    )
+    assert stack.client.get(f"{base}/panos", headers=auth()).json()["count"] == 4
+    assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 202
+    job = stack.wait_state(created.json()["id"], ("succeeded", "failed"), 60)
+    validate_results(stack.client, job, tour)
+
+
+def test_bad_tour_fails_with_the_reason(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=2)
+    (tour / "zind_data.json").write_text('{"not_merger": {}}')
+    job = submit(stack, tour)
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 30)
+    assert job["state"] == "failed"
+    assert job["error"]["code"] == "invalid_tour" and job["error"]["stage"] == "layout"
+    assert "zind_data.json" in job["error"]["message"] and "merger" in job["error"]["message"]
+    answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.geojson", headers=auth())
+    assert answer.status_code == 409 and answer.json()["error"]["code"] == "not_ready"
+
+
+def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=3, bev=6.0)
+    job = submit(stack, tour)
+    wait_stage(stack, job["id"], "bev")
+    time.sleep(0.5)
+    started = time.monotonic()
+    answer = stack.client.post(f"/v1/jobs/{job['id']}/cancel", headers=auth())
+    assert answer.status_code == 200 and answer.json()["state"] == "cancelled"
+    work = stack.data_dir / "jobs" / job["id"] / "out" / ".work"
+    log = stack.logs / "worker0.log"
+    # The task stops within a second or two, long before the 6 s stage would have ended.
+    while "'cancelled'" not in log.read_text() and time.monotonic() - started < 10:
+        time.sleep(0.1)
+    assert time.monotonic() - started < 3.0, "the running stage was not stopped promptly"
+    time.sleep(6.5 - (time.monotonic() - started))
+    assert not (work / "bev.pkl").exists(), "the cancelled stage must not have finished"
+    assert (work / "layout.pkl").exists()
+    layout_seconds = answer.json()["stages"]["layout"]["seconds"]
+    assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()["state"] == "cancelled"
+
+    # Restart resumes at the first unfinished stage (bev), keeping layout's work.
+    (stack.data_dir / "jobs" / job["id"] / "tour" / "zind_data.json").write_text(
+        json.dumps({"merger": {}, "fake": {"bev": 0.2}})
+    )
+    restarted = stack.client.post(f"/v1/jobs/{job['id']}/restart", headers=auth())
+    assert restarted.status_code == 202
+    done = stack.wait_state(job["id"], ("succeeded", "failed"), 60)
+    assert done["state"] == "succeeded"
+    assert done["stages"]["layout"]["seconds"] == layout_seconds  # not run again
+    validate_results(stack.client, done, tour)
+
+
+class Receiver(http.server.BaseHTTPRequestHandler):
+    calls: list[dict] = []
+    fail_first = 2
+
+    def do_POST(self) -> None:  # noqa: N802
+        body = json.loads(self.rfile.read(int(self.headers["content-length"])))
+        Receiver.calls.append(body)
+        status = 500 if len(Receiver.calls) <= Receiver.fail_first else 204
+        self.send_response(status)
+        self.end_headers()
+
+    def log_message(self, *args) -> None:  # noqa: ANN002
+        return None
+
+
+def test_webhook_is_retried_until_delivered(stack: Service, tmp_path: Path) -> None:
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Receiver)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        Receiver.calls = []
+        tour = make_tour(tmp_path / "tour", n=2)
+        url = f"http://127.0.0.1:{server.server_address[1]}/hook"
+        job = submit(stack, tour, webhook=url)
+        stack.wait_state(job["id"], ("succeeded",), 60)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            record = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+            if record["webhook"]["delivered_at"]:
+                break
+            time.sleep(0.2)
+        assert record["webhook"]["delivered_at"] and record["webhook"]["attempts"] == 3
+        assert len(Receiver.calls) == 3  # two refused, one delivered, and no more
+        assert Receiver.calls[-1]["event"] == "job.succeeded"
+        assert Receiver.calls[-1]["job"]["id"] == job["id"]
+        time.sleep(1.0)
+        assert len(Receiver.calls) == 3
+    finally:
+        server.shutdown()
+
+
+def test_ten_concurrent_jobs_all_finish(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=3)
+    ids = [submit(stack, tour)["id"] for _ in range(10)]
+    jobs = [stack.wait_state(job_id, ("succeeded", "failed"), 120) for job_id in ids]
+    assert [j["state"] for j in jobs] == ["succeeded"] * 10
+    for job in jobs[:3]:
+        validate_results(stack.client, job, tour)
+    listed = stack.client.get(
+        "/v1/jobs", params={"state": "succeeded", "limit": 500}, headers=auth()
+    ).json()
+    assert set(ids) <= {j["id"] for j in listed["jobs"]}
+
+
+def test_limits_over_http(stack: Service) -> None:
+    big = {"panos": ("a.jpg", b"\xff\xd8\xff" + b"\0" * 10, "image/jpeg")}
+    answer = stack.client.post("/v1/jobs", files=big, headers=auth())
+    assert answer.status_code == 422 and answer.json()["error"]["code"] == "undecodable_image"
+    answer = stack.client.post(
+        "/v1/jobs", files={"panos": ("a.jpg", jpeg_bytes(), "image/jpeg")}, headers={}
+    )
+    assert answer.status_code == 401
+
+
+# --- crashes -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def own_stack(tmp_path: Path) -> Iterator[tuple[Service, RedisServer]]:
+    database = Database(tmp_path)
+    redis = RedisServer(tmp_path)
+    redis.start()
+    service = Service(tmp_path / "svc", redis.url, database.url)
+    try:
+        service.start_api()
+        yield service, redis
+    finally:
+        service.stop()
+        redis.stop()
+        database.drop()
+
+
+def test_worker_killed_mid_verification_and_the_job_still_finishes(
+    own_stack: tuple[Service, RedisServer], tmp_path: Path
+) -> None:
+    service, _redis = own_stack
+    worker = service.start_worker(concurrency=1)
+    service.wait_ready(60)
+    tour = make_tour(tmp_path / "tour", n=4, chunk_s=1.5)
+    job = submit(service, tour)
+    running = wait_stage(service, job["id"], "verify", 30)
+    deadline = time.monotonic() + 20
+    while running["stages"]["verify"]["progress"] < 0.25 and time.monotonic() < deadline:
+        time.sleep(0.1)
+        running = service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+    assert 0.25 <= running["stages"]["verify"]["progress"] < 1.0, running["stages"]["verify"]
+    time.sleep(0.5)  # well inside the next chunk
+    service.kill_worker(worker)  # SIGKILL: no warm shutdown, no ack, the message stays unacked
+    assert service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()["state"] == "running"
+    service.start_worker(concurrency=1)
+    done = service.wait_state(job["id"], ("succeeded", "failed"), 90)
+    assert done["state"] == "succeeded", done
+    results = validate_results(service.client, done, tour)
+    # Every hypothesis scored exactly once, although one chunk ran twice.
+    assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
+    assert len(results["alignments"]) == done["stages"]["hypotheses"]["count"]
+
+
+def test_redis_restarted_mid_job_and_the_job_still_finishes(
+    own_stack: tuple[Service, RedisServer], tmp_path: Path
+) -> None:
+    service, redis = own_stack
+    service.start_worker(concurrency=1)
+    service.wait_ready(60)
+    tour = make_tour(tmp_path / "tour", n=3, stage_s=1.0, chunk_s=0.5)
+    job = submit(service, tour)
+    queued = submit(service, tour)  # waits in the queue behind the first job's steps
+    wait_stage(service, job["id"], "bev", 30)
+    redis.stop()  # no persistence: every queued message is gone
+    time.sleep(1.5)
+    redis.start()
+    # Restarting the API loses nothing either: the records are in the database.
+    service.api.terminate()
+    service.api.wait()
+    service.start_api()
+    for job_id in (job["id"], queued["id"]):
+        done = service.wait_state(job_id, ("succeeded", "failed"), 120)
+        assert done["state"] == "succeeded", done
+        validate_results(service.client, done, tour)
