@@ -27,6 +27,8 @@ def broker_options(settings: Settings) -> dict:
             "processed_folder": str(folder / "processed"),
             "store_processed": False,
             "control_folder": str(folder / "control"),
+            # Why: the default 1 s poll would add up to a second to every stage hand-over.
+            "polling_interval": 0.1,
         }
     return {
         # Why: Redis redelivers an unacked task after this; far above the longest stage.
@@ -64,6 +66,9 @@ def make_celery(settings: Settings | None = None) -> Celery:
         worker_send_task_events=False,
         task_default_queue="panoplan",
         broker_heartbeat=0,
+        # A task running when Redis goes away finishes its stage; its next step is
+        # published once Redis is back (or re-dispatched by the reconciler).
+        worker_cancel_long_running_tasks_on_connection_loss=False,
     )
     return app
 

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from collections.abc import Iterator
@@ -34,7 +35,8 @@ EXAMPLE_TOUR = ROOT / "examples" / "tour_small"
 
 
 def auth(key: str = KEY_A) -> dict[str, str]:
-    return {"Authorization": f"Bearer {key}"}
+    """Headers for a key; none for "" (the embedded default without keys)."""
+    return {"Authorization": f"Bearer {key}"} if key else {}
 
 
 def free_port() -> int:
@@ -337,6 +339,24 @@ class Service:
         stop_process(self.api)
 
 
+def private_dir(label: str) -> Path:
+    # Why not pytest's tmp_path: pytest keeps only the last 3 base folders of a user, so
+    # another session started on this shared machine could delete ours mid-test.
+    return Path(tempfile.mkdtemp(prefix=f"panoplan-{label}-"))
+
+
+def drop_dir(path: Path) -> None:
+    if not os.environ.get("PANOPLAN_KEEP_TEST_DIRS"):
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture
+def tmp_path() -> Iterator[Path]:  # noqa: F811 - deliberately shadows pytest's (see private_dir)
+    path = private_dir("test")
+    yield path
+    drop_dir(path)
+
+
 @pytest.fixture
 def tour(tmp_path: Path) -> Path:
     return make_tour(tmp_path / "tour")
@@ -347,22 +367,6 @@ def database(tmp_path: Path) -> Iterator[Database]:
     db = Database(tmp_path)
     yield db
     db.drop()
-
-
-@pytest.fixture
-def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
-    server = RedisServer(tmp_path)
-    server.start()
-    yield server
-    server.stop()
-
-
-def make_service(tmp_path: Path, broker_url: str | None, database: Database, **env: str) -> Service:
-    return Service(tmp_path / f"svc-{uuid.uuid4().hex[:6]}", broker_url, database.url, **env)
-
-
-def remove_tree(path: Path) -> None:
-    shutil.rmtree(path, ignore_errors=True)
 
 
 def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY_A) -> dict:

@@ -22,8 +22,10 @@ from tests.service.conftest import (
     RedisServer,
     Service,
     auth,
+    drop_dir,
     jpeg_bytes,
     make_tour,
+    private_dir,
     tour_files,
     validate_results,
 )
@@ -32,8 +34,8 @@ pytestmark = pytest.mark.integration
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    folder = tmp_path_factory.mktemp("stack")
+def stack() -> Iterator[Service]:
+    folder = private_dir("stack")
     database = Database(folder)
     redis = RedisServer(folder)
     redis.start()
@@ -47,6 +49,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         service.stop()
         redis.stop()
         database.drop()
+        drop_dir(folder)
 
 
 def submit(

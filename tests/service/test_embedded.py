@@ -1,0 +1,212 @@
+"""``panoplan serve``: the same flows on the embedded broker (kombu filesystem) and SQLite."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.service.conftest import (
+    FAKE,
+    KEY_A,
+    ROOT,
+    auth,
+    drop_dir,
+    free_port,
+    make_tour,
+    private_dir,
+    stop_process,
+    tour_files,
+    validate_results,
+)
+
+pytestmark = pytest.mark.integration
+
+
+def serve_env(data_dir: Path, **extra: str) -> dict[str, str]:
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if not key.startswith("PANOPLAN_")  # the embedded defaults, nothing inherited
+    }
+    env.update(
+        OMP_NUM_THREADS="1",
+        PYTHONPATH=str(ROOT),
+        PANOPLAN_PIPELINE_MODULE=FAKE,
+        PANOPLAN_STALL_TIMEOUT_S="6",
+        PANOPLAN_RECONCILE_INTERVAL_S="1",
+        PANOPLAN_WORKER_HEARTBEAT_S="1",
+        PANOPLAN_WORKER_TIMEOUT_S="5",
+        PANOPLAN_VERIFY_MIN_CHUNK="4",
+        PANOPLAN_VERIFY_CHUNKS="3",
+    )
+    env.update(extra)
+    return env
+
+
+class Embedded:
+    def __init__(self, folder: Path, **env: str):
+        self.port = free_port()
+        self.data_dir = folder / "data"
+        self.log = folder / "serve.log"
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "api.serve",
+                "serve",
+                "--port",
+                str(self.port),
+                "--data-dir",
+                str(self.data_dir),
+                "--concurrency",
+                "1",
+            ],
+            cwd=ROOT,
+            env=serve_env(self.data_dir, **env),
+            stdout=self.log.open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=30)
+
+    def wait_ready(self, timeout: float = 60) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert self.process.poll() is None, self.log.read_text()
+            try:
+                answer = self.client.get("/readyz")
+                if answer.status_code == 200:
+                    return answer.json()
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise TimeoutError(self.log.read_text())
+
+    def wait_state(self, job_id: str, headers: dict, timeout: float = 60) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.client.get(f"/v1/jobs/{job_id}", headers=headers).json()
+            if job["state"] in ("succeeded", "failed", "cancelled"):
+                return job
+            time.sleep(0.2)
+        raise TimeoutError(f"{job_id}: {job}")
+
+    def stop(self) -> None:
+        self.client.close()
+        # SIGTERM: uvicorn exits and serve stops its worker (warm shutdown) before it returns.
+        stop_process(self.process, grace=20)
+
+
+@pytest.fixture(scope="module")
+def embedded() -> Iterator[Embedded]:
+    folder = private_dir("embedded")
+    service = Embedded(folder)
+    try:
+        yield service
+    finally:
+        service.stop()
+        drop_dir(folder)
+
+
+def test_serve_needs_no_server_and_says_it_runs_without_keys(embedded: Embedded) -> None:
+    ready = embedded.wait_ready()
+    assert ready["checks"]["workers"]["alive"] == 1
+    log = embedded.log.read_text()
+    assert "no API keys" in log and "loopback" in log and "embedded filesystem broker" in log
+    assert (embedded.data_dir / "panoplan.db").is_file()  # SQLite by default
+    assert (embedded.data_dir / "broker" / "queue").is_dir()
+
+
+def test_one_shot_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+    embedded.wait_ready()
+    tour = make_tour(tmp_path / "tour", n=4)
+    answer = embedded.client.post("/v1/jobs", files=tour_files(tour), data={"options": "{}"})
+    assert answer.status_code == 202, answer.text
+    job = embedded.wait_state(answer.json()["id"], {})
+    validate_results(embedded.client, job, tour, key="")
+
+
+def test_incremental_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+    embedded.wait_ready()
+    tour = make_tour(tmp_path / "tour", n=3)
+    created = embedded.client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": {"seed": 2}}
+    )
+    assert created.status_code == 201
+    base = f"/v1/jobs/{created.json()['id']}"
+    for path in sorted((tour / "panos").iterdir()):
+        data = path.read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        put = embedded.client.put(
+            f"{base}/panos/{path.name}", content=data, headers={"Content-SHA256": sha}
+        )
+        assert put.status_code == 201
+    zind = (tour / "zind_data.json").read_bytes()
+    assert embedded.client.put(f"{base}/layouts/zind_data.json", content=zind).status_code == 201
+    assert embedded.client.post(f"{base}/commit").status_code == 202
+    job = embedded.wait_state(created.json()["id"], {})
+    validate_results(embedded.client, job, tour, key="")
+
+
+def test_cancel_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+    embedded.wait_ready()
+    tour = make_tour(tmp_path / "tour", n=3, bev=5.0)
+    job_id = embedded.client.post("/v1/jobs", files=tour_files(tour)).json()["id"]
+    deadline = time.monotonic() + 30
+    while embedded.client.get(f"/v1/jobs/{job_id}").json()["stage"] != "bev":
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    assert embedded.client.post(f"/v1/jobs/{job_id}/cancel").json()["state"] == "cancelled"
+    # The worker is free again quickly: the next job finishes long before bev's 5 s.
+    quick = make_tour(tmp_path / "quick", n=2)
+    started = time.monotonic()
+    next_id = embedded.client.post("/v1/jobs", files=tour_files(quick)).json()["id"]
+    assert embedded.wait_state(next_id, {}, timeout=30)["state"] == "succeeded"
+    assert time.monotonic() - started < 4.5
+    work = embedded.data_dir / "jobs" / job_id / "out" / ".work"
+    assert not (work / "bev.pkl").exists()
+
+
+def test_serve_refuses_other_interfaces_without_keys(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "api.serve",
+            "serve",
+            "--host",
+            "0.0.0.0",
+            "--port",
+            str(free_port()),
+            "--data-dir",
+            str(tmp_path / "d"),
+        ],
+        cwd=ROOT,
+        env=serve_env(tmp_path / "d"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert "without API keys" in result.stderr and "PANOPLAN_API_KEYS_FILE" in result.stderr
+
+
+def test_serve_with_keys_requires_them(tmp_path: Path) -> None:
+    keys = tmp_path / "keys"
+    keys.write_text(f"alice:{KEY_A}\n")
+    service = Embedded(tmp_path, PANOPLAN_API_KEYS_FILE=str(keys))
+    try:
+        service.wait_ready()
+        assert service.client.get("/v1/jobs").status_code == 401
+        assert service.client.get("/v1/jobs", headers=auth()).status_code == 200
+        assert "no API keys" not in service.log.read_text()
+    finally:
+        service.stop()
+    assert service.process.returncode is not None
