@@ -1,0 +1,149 @@
+"""Stage "bev": orthographic bird's-eye views of each pano's floor and ceiling.
+
+Per pano, once: the floor plane (at -camera height) and the ceiling plane (at
+ceiling height - camera height) are textured from the panorama, over a
+``EXTENT_M`` x ``EXTENT_M`` square centred on the camera at ``RESOLUTION_M`` per
+pixel (the paper's 10 m and 0.02 m). SALVe splats image pixels forward and
+densifies them (sparse-to-dense interpolation plus a box-filter support mask);
+we sample the other way round: every BEV pixel looks up its own ray in the
+panorama (``cv2.remap``), which gives the same texture densely with no holes to
+fill. The support mask keeps the pixels that the layout says are floor (inside
+the room polygon) and drops the nadir where the tripod stands.
+
+A hypothesis's aligned pair is then a warp of pano b's BEV into pano a's frame
+(:func:`warp_to`), never a re-render.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.data import RoomLayout, Tour
+from pipeline.tour import read_image
+
+EXTENT_M = 10.0
+RESOLUTION_M = 0.02
+NADIR_RADIUS_M = 0.3
+
+
+@dataclass
+class PanoBEV:
+    """Floor and ceiling BEV textures (BGR uint8) and support masks, in the pano's frame.
+
+    Pixel (col, row) has its centre at x = (col + 0.5) * res - extent / 2,
+    y = extent / 2 - (row + 0.5) * res: +x to the right, +y up.
+    """
+
+    floor: np.ndarray  # (S, S, 3) uint8
+    floor_mask: np.ndarray  # (S, S) uint8, 255 where supported
+    ceiling: np.ndarray
+    ceiling_mask: np.ndarray
+    resolution_m: float = RESOLUTION_M
+    extent_m: float = EXTENT_M
+
+    @property
+    def size(self) -> int:
+        return self.floor.shape[0]
+
+
+def grid_points(size: int, resolution_m: float) -> np.ndarray:
+    """(size, size, 2) pano-frame coordinates of BEV pixel centres."""
+    half = size * resolution_m / 2.0
+    coords = (np.arange(size) + 0.5) * resolution_m
+    x = coords - half
+    y = half - coords
+    return np.stack(np.meshgrid(x, y), axis=-1)
+
+
+def pixel_from_frame(size: int, resolution_m: float) -> np.ndarray:
+    """3x3 affine mapping pano-frame (x, y, 1) to BEV pixel coordinates (col, row, 1)."""
+    half = size * resolution_m / 2.0
+    return np.array(
+        [
+            [1.0 / resolution_m, 0.0, half / resolution_m - 0.5],
+            [0.0, -1.0 / resolution_m, half / resolution_m - 0.5],
+            [0, 0, 1],
+        ]
+    )
+
+
+def _plane_maps(points: np.ndarray, plane_height_m: float, width: int, height: int):
+    """remap() lookup tables for points on a horizontal plane at ``plane_height_m`` (camera = 0)."""
+    theta = np.arctan2(points[..., 1], points[..., 0])
+    distance = np.hypot(points[..., 0], points[..., 1])
+    phi = np.arctan2(plane_height_m, distance)
+    u = cv.azimuth_to_column(theta)
+    v = cv.elevation_to_row(phi)
+    return (u * width - 0.5).astype(np.float32), (v * height - 0.5).astype(np.float32)
+
+
+def layout_mask(layout: RoomLayout, size: int, resolution_m: float) -> np.ndarray:
+    """255 inside the room polygon (rasterised in BEV pixels), 0 elsewhere."""
+    transform = pixel_from_frame(size, resolution_m)
+    pixels = layout.polygon @ transform[:2, :2].T + transform[:2, 2]
+    mask = np.zeros((size, size), np.uint8)
+    cv2.fillPoly(mask, [np.round(pixels * 8).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=3)
+    return mask
+
+
+def pano_bev(
+    image: np.ndarray,
+    layout: RoomLayout,
+    extent_m: float = EXTENT_M,
+    resolution_m: float = RESOLUTION_M,
+) -> PanoBEV:
+    """Floor and ceiling BEV of one pano (BGR image, any 2:1 size)."""
+    size = int(round(extent_m / resolution_m))
+    points = grid_points(size, resolution_m)
+    height, width = image.shape[:2]
+    mask = layout_mask(layout, size, resolution_m)
+    nadir = np.hypot(points[..., 0], points[..., 1]) < NADIR_RADIUS_M
+    mask[nadir] = 0
+    views = []
+    for plane in (-layout.camera_height_m, layout.ceiling_height_m - layout.camera_height_m):
+        map_x, map_y = _plane_maps(points, plane, width, height)
+        views.append(cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP))
+    return PanoBEV(views[0], mask, views[1], mask.copy(), resolution_m, extent_m)
+
+
+def render_tour_bevs(
+    tour: Tour, progress: Callable[[float], None] | None = None
+) -> dict[str, PanoBEV]:
+    bevs = {}
+    for k, pano in enumerate(tour.panos):
+        bevs[pano.pano_id] = pano_bev(read_image(pano), tour.layouts[pano.pano_id])
+        if progress is not None:
+            progress((k + 1) / len(tour.panos))
+    return bevs
+
+
+def warp_matrix(
+    aTb: np.ndarray, size_in: int, resolution_in: float, size_out: int, resolution_out: float
+) -> np.ndarray:
+    """2x3 affine from pano b's BEV pixels to pano a's BEV pixels (possibly resampled)."""
+    frame_T_pixel_b = np.linalg.inv(pixel_from_frame(size_in, resolution_in))
+    c, s = np.cos(aTb[2]), np.sin(aTb[2])
+    a_T_b = np.array([[c, -s, aTb[0]], [s, c, aTb[1]], [0, 0, 1]])
+    return (pixel_from_frame(size_out, resolution_out) @ a_T_b @ frame_T_pixel_b)[:2]
+
+
+def warp_to(
+    view: np.ndarray,
+    aTb: np.ndarray,
+    resolution_in: float,
+    size_out: int,
+    resolution_out: float,
+    interpolation: int = cv2.INTER_LINEAR,
+) -> np.ndarray:
+    """Pano b's BEV ``view`` seen in pano a's frame at the output size and resolution."""
+    matrix = warp_matrix(aTb, view.shape[0], resolution_in, size_out, resolution_out)
+    return cv2.warpAffine(view, matrix, (size_out, size_out), flags=interpolation, borderValue=0)
+
+
+def downsample(view: np.ndarray, size_out: int) -> np.ndarray:
+    return cv2.resize(view, (size_out, size_out), interpolation=cv2.INTER_AREA)

@@ -1,0 +1,205 @@
+"""Stage "hypotheses": relative-pose hypotheses from every pair of same-type W/D/O.
+
+For panos a and b and a W/D/O of each of the same type, pano b is placed so
+that its W/D/O centre lands on a's:
+
+* rotation case 0: b's W/D/O direction maps onto a's, so both interiors lie on
+  the same side (same room). Windows only take this case.
+* rotation case 180: the direction is reversed, b looks from the other side of
+  the wall (doors and openings).
+
+The rotation is then refined to agree with the dominant axes of the two
+layouts when they disagree by at most 15 degrees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.data import RoomLayout
+
+WIDTH_RATIO_RANGE = (0.65, 1.0)
+MAX_AXIS_CORRECTION_RAD = np.deg2rad(15.0)
+AXIS_KAPPA = 20.0
+#: Across a wall (rotation case 180) the two rooms' W/D/O lie on opposite faces of
+#: the wall. Annotated layouts trace wall faces, so b is pushed back by a typical
+#: interior wall (2x4 studs and drywall, about 0.12 m). Predicted layouts carry
+#: their own boundary bias, so they get no offset.
+WALL_THICKNESS_M = {"gt": 0.12}
+
+
+@dataclass
+class Hypotheses:
+    """Struct of arrays, one row per hypothesis; ``aTb`` is pano b's pose in pano a's frame."""
+
+    pano_ids: list[str]
+    pano_a: np.ndarray  # (n,) int index into pano_ids
+    pano_b: np.ndarray
+    wdo_type: np.ndarray  # (n,) str
+    wdo_a: np.ndarray  # (n,) index of the W/D/O in pano a's layout
+    wdo_b: np.ndarray
+    rotation_case: np.ndarray  # (n,) 0 or 180
+    aTb: np.ndarray  # (n, 3)
+
+    def __len__(self) -> int:
+        return len(self.pano_a)
+
+    def subset(self, index: np.ndarray) -> Hypotheses:
+        return Hypotheses(
+            self.pano_ids,
+            self.pano_a[index],
+            self.pano_b[index],
+            self.wdo_type[index],
+            self.wdo_a[index],
+            self.wdo_b[index],
+            self.rotation_case[index],
+            self.aTb[index],
+        )
+
+    @staticmethod
+    def concatenate(parts: list[Hypotheses], pano_ids: list[str]) -> Hypotheses:
+        if not parts:
+            return Hypotheses(
+                pano_ids,
+                np.zeros(0, int),
+                np.zeros(0, int),
+                np.zeros(0, dtype="<U7"),
+                np.zeros(0, int),
+                np.zeros(0, int),
+                np.zeros(0, int),
+                np.zeros((0, 3)),
+            )
+        return Hypotheses(
+            pano_ids,
+            *(
+                np.concatenate([getattr(p, name) for p in parts])
+                for name in (
+                    "pano_a",
+                    "pano_b",
+                    "wdo_type",
+                    "wdo_a",
+                    "wdo_b",
+                    "rotation_case",
+                    "aTb",
+                )
+            ),
+        )
+
+
+def dominant_axis(polygon: np.ndarray, weights: np.ndarray | None = None, step: int = 8) -> float:
+    """The layout's dominant wall direction modulo 90 degrees (radians in [-pi/4, pi/4)).
+
+    The mode (not the mean: noisy boundaries bias a mean) of the directions of
+    chords spanning ``step`` vertices, each weighted by its length and
+    confidence, folded modulo 90 degrees with a von Mises kernel. Annotated
+    polygons have few, exact edges: for them the weighted circular mean is used.
+    """
+    sparse = len(polygon) < 4 * step
+    step = 1 if sparse else step
+    chords = np.roll(polygon, -step, axis=0) - polygon
+    weight = np.hypot(chords[:, 0], chords[:, 1])
+    if weights is not None:
+        weight = weight * np.minimum(weights, np.roll(weights, -step))
+    angles = np.arctan2(chords[:, 1], chords[:, 0])
+    if sparse:  # few exact edges: their weighted circular mean is best
+        return float(np.angle(np.sum(weight * np.exp(4j * angles))) / 4.0)
+    grid = np.deg2rad(np.arange(-45.0, 45.0, 0.05))
+    density = (
+        weight[None, :]
+        * np.exp(AXIS_KAPPA * (np.cos(4.0 * (angles[None, :] - grid[:, None])) - 1.0))
+    ).sum(1)
+    return float(grid[np.argmax(density)])
+
+
+def _wrap_quarter(angle: np.ndarray) -> np.ndarray:
+    """Wrap to [-pi/4, pi/4)."""
+    return np.mod(angle + np.pi / 4, np.pi / 2) - np.pi / 4
+
+
+def pair_hypotheses(
+    index_a: int,
+    layout_a: RoomLayout,
+    axis_a: float,
+    index_b: int,
+    layout_b: RoomLayout,
+    axis_b: float,
+) -> Hypotheses | None:
+    """Every hypothesis between two panos (vectorised over their W/D/O pairs)."""
+    rows = []
+    for i, wa in enumerate(layout_a.wdos):
+        for j, wb in enumerate(layout_b.wdos):
+            if wa.kind != wb.kind:
+                continue
+            ratio = min(wa.width, wb.width) / max(wa.width, wb.width)
+            if not WIDTH_RATIO_RANGE[0] <= ratio <= WIDTH_RATIO_RANGE[1]:
+                continue
+            cases = (0,) if wa.kind == "window" else (0, 180)
+            for case in cases:
+                rows.append((i, j, case, wa.kind))
+    if not rows:
+        return None
+    wdo_a = np.array([r[0] for r in rows])
+    wdo_b = np.array([r[1] for r in rows])
+    case = np.array([r[2] for r in rows])
+    kinds = np.array([r[3] for r in rows])
+    start_a = np.array([layout_a.wdos[i].start for i in wdo_a])
+    end_a = np.array([layout_a.wdos[i].end for i in wdo_a])
+    start_b = np.array([layout_b.wdos[j].start for j in wdo_b])
+    end_b = np.array([layout_b.wdos[j].end for j in wdo_b])
+    dir_a = end_a - start_a
+    dir_b = end_b - start_b
+    yaw = np.arctan2(dir_a[:, 1], dir_a[:, 0]) - np.arctan2(dir_b[:, 1], dir_b[:, 0])
+    yaw = yaw + np.deg2rad(case)
+    # Dominant axes: the walls of b, rotated by yaw, should be parallel to a's.
+    correction = _wrap_quarter(axis_a - (axis_b + yaw))
+    yaw = cv.wrap_angle(
+        yaw + np.where(np.abs(correction) <= MAX_AXIS_CORRECTION_RAD, correction, 0.0)
+    )
+    centre_a = 0.5 * (start_a + end_a)
+    centre_b = 0.5 * (start_b + end_b)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rotated_b = np.stack(
+        [c * centre_b[:, 0] - s * centre_b[:, 1], s * centre_b[:, 0] + c * centre_b[:, 1]], 1
+    )
+    # b's W/D/O centre sits on the far face of the wall for case 180: outwards from a.
+    thickness = (
+        WALL_THICKNESS_M.get(layout_a.source, 0.0) if layout_a.source == layout_b.source else 0.0
+    )
+    length_a = np.maximum(np.linalg.norm(dir_a, axis=1, keepdims=True), 1e-9)
+    outward_a = np.column_stack([dir_a[:, 1], -dir_a[:, 0]]) / length_a
+    translation = centre_a - rotated_b + np.where(case[:, None] == 180, thickness * outward_a, 0.0)
+    n = len(rows)
+    return Hypotheses(
+        [],
+        np.full(n, index_a),
+        np.full(n, index_b),
+        kinds,
+        wdo_a,
+        wdo_b,
+        case,
+        np.column_stack([translation, yaw]),
+    )
+
+
+def generate(
+    pano_ids: list[str],
+    layouts: dict[str, RoomLayout],
+    progress: Callable[[float], None] | None = None,
+) -> Hypotheses:
+    """All hypotheses for every unordered pair of panos (a before b in ``pano_ids``)."""
+    axes = {pid: dominant_axis(layouts[pid].polygon, layouts[pid].confidence) for pid in pano_ids}
+    parts = []
+    n = len(pano_ids)
+    for ia in range(n):
+        for ib in range(ia + 1, n):
+            a, b = pano_ids[ia], pano_ids[ib]
+            part = pair_hypotheses(ia, layouts[a], axes[a], ib, layouts[b], axes[b])
+            if part is not None:
+                parts.append(part)
+        if progress is not None:
+            progress((ia + 1) / n)
+    return Hypotheses.concatenate(parts, list(pano_ids))

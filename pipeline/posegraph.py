@@ -1,0 +1,240 @@
+"""Stage "posegraph": global poses from the verified alignments.
+
+1. Edges: hypotheses scoring at least the threshold. The hypotheses of one pano
+   pair that agree with each other (within SALVe's tolerances) form a cluster;
+   the pair's measurement is the heaviest cluster's score-weighted mean.
+2. Connected components; a maximum spanning tree (heaviest pair edges first)
+   gives the initial poses.
+3. Cycle consistency: an edge that disagrees with the tree-initialised poses
+   by more than the tolerances is dropped as an outlier.
+4. Pose-graph optimisation with GTSAM (Pose2, BetweenFactorPose2 with a Huber
+   robust noise model, Levenberg-Marquardt), one graph per component.
+
+Component 0 is the largest (most panos); ties go to the one with more edges.
+Each component has its own frame, anchored at its first pano.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.hypotheses import Hypotheses
+
+CLUSTER_ROTATION_RAD = np.deg2rad(5.0)
+CLUSTER_TRANSLATION_M = 0.3
+OUTLIER_ROTATION_RAD = np.deg2rad(10.0)
+OUTLIER_TRANSLATION_M = 0.6
+SIGMA_TRANSLATION_M = 0.05
+SIGMA_ROTATION_RAD = np.deg2rad(1.0)
+HUBER_K = 1.345
+
+
+@dataclass
+class PairEdge:
+    a: int  # pano index
+    b: int
+    aTb: np.ndarray
+    weight: float
+    hypotheses: np.ndarray  # indices of the hypotheses averaged into it
+
+
+@dataclass
+class PoseGraphResult:
+    pano_ids: list[str]
+    components: list[list[str]]  # largest first
+    wTi: dict[str, np.ndarray]  # pose in its component's frame
+    component_of: dict[str, int | None]
+    accepted: np.ndarray  # (n_hypotheses,) bool: used by the pose graph
+    edges: list[PairEdge]  # the pair edges kept
+    error_before: float = 0.0
+    error_after: float = 0.0
+    dropped_outliers: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def _mean_pose(poses: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    weights = weights / weights.sum()
+    yaw = np.angle(np.sum(weights * np.exp(1j * poses[:, 2])))
+    return np.array([*(weights @ poses[:, :2]), yaw])
+
+
+def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> list[PairEdge]:
+    """One measurement per pano pair from its passing hypotheses (heaviest consistent cluster)."""
+    passing = np.flatnonzero(scores >= threshold)
+    by_pair: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for k in passing:
+        by_pair[(int(hypotheses.pano_a[k]), int(hypotheses.pano_b[k]))].append(int(k))
+    edges = []
+    for (a, b), members in sorted(by_pair.items()):
+        members = np.array(members)
+        poses = hypotheses.aTb[members]
+        rotation_gap = np.abs(cv.wrap_angle(poses[:, None, 2] - poses[None, :, 2]))
+        translation_gap = np.linalg.norm(poses[:, None, :2] - poses[None, :, :2], axis=2)
+        agree = (rotation_gap < CLUSTER_ROTATION_RAD) & (translation_gap < CLUSTER_TRANSLATION_M)
+        support = agree.astype(float) @ scores[members]
+        best = int(np.argmax(support))
+        cluster = members[agree[best]]
+        weight = float(scores[cluster].sum())
+        edges.append(
+            PairEdge(a, b, _mean_pose(hypotheses.aTb[cluster], scores[cluster]), weight, cluster)
+        )
+    return edges
+
+
+def _components(n: int, edges: list[PairEdge]) -> list[list[int]]:
+    parent = list(range(n))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for edge in edges:
+        parent[find(edge.a)] = find(edge.b)
+    groups: dict[int, list[int]] = defaultdict(list)
+    for i in range(n):
+        groups[find(i)].append(i)
+    return list(groups.values())
+
+
+def spanning_tree_poses(nodes: list[int], edges: list[PairEdge]) -> dict[int, np.ndarray]:
+    """Initial poses along a maximum spanning tree (Prim's, heaviest edge first)."""
+    adjacency: dict[int, list[PairEdge]] = defaultdict(list)
+    for edge in edges:
+        adjacency[edge.a].append(edge)
+        adjacency[edge.b].append(edge)
+    root = nodes[0]
+    poses = {root: cv.pose(0.0, 0.0, 0.0)}
+    frontier = list(adjacency[root])
+    while frontier and len(poses) < len(nodes):
+        frontier.sort(key=lambda e: e.weight)
+        edge = frontier.pop()
+        if edge.a in poses and edge.b not in poses:
+            poses[edge.b] = cv.compose(poses[edge.a], edge.aTb)
+            new = edge.b
+        elif edge.b in poses and edge.a not in poses:
+            poses[edge.a] = cv.compose(poses[edge.b], cv.inverse(edge.aTb))
+            new = edge.a
+        else:
+            continue
+        frontier.extend(e for e in adjacency[new] if not (e.a in poses and e.b in poses))
+    return poses
+
+
+def _residual(edge: PairEdge, poses: dict[int, np.ndarray]) -> tuple[float, float]:
+    predicted = cv.between(poses[edge.a], poses[edge.b])
+    return (
+        float(np.linalg.norm(predicted[:2] - edge.aTb[:2])),
+        float(abs(cv.wrap_angle(predicted[2] - edge.aTb[2]))),
+    )
+
+
+def optimize_component(
+    nodes: list[int], edges: list[PairEdge], initial: dict[int, np.ndarray]
+) -> tuple[dict[int, np.ndarray], float, float]:
+    """GTSAM Pose2 graph with Huber-robust between factors; returns poses and errors before/after."""
+    graph = gtsam.NonlinearFactorGraph()
+    prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
+    graph.add(gtsam.PriorFactorPose2(nodes[0], gtsam.Pose2(*initial[nodes[0]]), prior))
+    for edge in edges:
+        # More agreeing hypotheses behind an edge make it more certain.
+        scale = 1.0 / np.sqrt(max(len(edge.hypotheses), 1))
+        base = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([SIGMA_TRANSLATION_M, SIGMA_TRANSLATION_M, SIGMA_ROTATION_RAD]) * scale
+        )
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), base
+        )
+        graph.add(gtsam.BetweenFactorPose2(edge.a, edge.b, gtsam.Pose2(*edge.aTb), noise))
+    values = gtsam.Values()
+    for node in nodes:
+        values.insert(node, gtsam.Pose2(*initial[node]))
+    error_before = graph.error(values)
+    parameters = gtsam.LevenbergMarquardtParams()
+    parameters.setMaxIterations(100)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, parameters).optimize()
+    poses = {}
+    for node in nodes:
+        p = result.atPose2(node)
+        poses[node] = cv.pose(p.x(), p.y(), p.theta())
+    return poses, float(error_before), float(graph.error(result))
+
+
+def estimate_poses(
+    pano_ids: list[str],
+    hypotheses: Hypotheses,
+    scores: np.ndarray,
+    threshold: float,
+    progress: Callable[[float], None] | None = None,
+) -> PoseGraphResult:
+    n = len(pano_ids)
+    edges = pair_edges(hypotheses, scores, threshold)
+    components = _components(n, edges)
+    kept_edges: list[PairEdge] = []
+    wTi: dict[int, np.ndarray] = {}
+    error_before = error_after = 0.0
+    dropped = 0
+    results = []
+    for done, nodes in enumerate(sorted(components, key=lambda c: min(c))):
+        nodes = sorted(nodes)
+        node_set = set(nodes)
+        own = [e for e in edges if e.a in node_set]
+        if len(nodes) == 1:
+            results.append(([nodes[0]], [], {nodes[0]: cv.pose(0, 0, 0)}))
+            continue
+        initial = spanning_tree_poses(nodes, own)
+        consistent = []
+        for edge in own:
+            translation, rotation = _residual(edge, initial)
+            if translation <= OUTLIER_TRANSLATION_M and rotation <= OUTLIER_ROTATION_RAD:
+                consistent.append(edge)
+            else:
+                dropped += 1
+        # Dropping edges may split the component: recompute its parts.
+        for part in _components(n, consistent):
+            part = sorted(set(part) & node_set)
+            if not part:
+                continue
+            part_edges = [e for e in consistent if e.a in part]
+            if len(part) == 1:
+                results.append((part, [], {part[0]: cv.pose(0, 0, 0)}))
+                continue
+            part_initial = spanning_tree_poses(part, part_edges)
+            poses, before, after = optimize_component(part, part_edges, part_initial)
+            error_before += before
+            error_after += after
+            results.append((part, part_edges, poses))
+        if progress is not None:
+            progress((done + 1) / len(components))
+
+    # Largest first; ties go to more edges, then to the earliest pano.
+    results.sort(key=lambda r: (-len(r[0]), -len(r[1]), min(r[0])))
+    component_of: dict[str, int | None] = {}
+    component_lists = []
+    accepted = np.zeros(len(hypotheses), dtype=bool)
+    for index, (nodes, part_edges, poses) in enumerate(results):
+        component_lists.append([pano_ids[i] for i in nodes])
+        for node in nodes:
+            component_of[pano_ids[node]] = index
+            wTi[node] = poses[node]
+        for edge in part_edges:
+            accepted[edge.hypotheses] = True
+            kept_edges.append(edge)
+    return PoseGraphResult(
+        pano_ids=list(pano_ids),
+        components=component_lists,
+        wTi={pano_ids[i]: p for i, p in wTi.items()},
+        component_of=component_of,
+        accepted=accepted,
+        edges=kept_edges,
+        error_before=error_before,
+        error_after=error_after,
+        dropped_outliers=dropped,
+    )

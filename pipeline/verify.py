@@ -1,0 +1,452 @@
+"""Stage "verify": the probability that each alignment hypothesis is right.
+
+One interface, :class:`Verifier` (``score(hypotheses, tour, bevs) -> probabilities``),
+three implementations:
+
+* ``oracle``: labels from ground truth (SALVe's tolerances, ``pipeline.oracle``).
+* ``geometric``: no learning; free-space penetration, layout overlap, W/D/O
+  agreement and cross-correlation of the overlapping floor and ceiling BEVs.
+* ``onnx``: a verifier model file run with onnxruntime, batched; its model
+  card (``<model>.json``) gives the input spec and the sha256 of the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from pipeline import bev as bev_lib
+from pipeline import conventions as cv
+from pipeline.bev import PanoBEV
+from pipeline.data import Tour, TourError
+from pipeline.hypotheses import Hypotheses
+from pipeline.options import ReconstructOptions
+from pipeline.oracle import oracle_labels
+
+PAPER_THRESHOLD = 0.93
+DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "verifier.onnx"
+
+Progress = Callable[[float], None]
+
+
+class Verifier(Protocol):
+    name: str
+    default_threshold: float
+
+    def score(
+        self,
+        hypotheses: Hypotheses,
+        tour: Tour,
+        bevs: dict[str, PanoBEV],
+        progress: Progress | None = None,
+    ) -> np.ndarray: ...
+
+
+@dataclass
+class ScoredHypotheses:
+    scores: np.ndarray  # (n,) in [0, 1]
+    threshold: float
+    verifier: str
+    seconds: float
+    labels: np.ndarray | None = None  # oracle labels where ground truth is known
+    extras: dict = field(default_factory=dict)
+
+
+def true_relative_poses(hypotheses: Hypotheses, tour: Tour) -> np.ndarray | None:
+    gt = tour.ground_truth
+    if gt is None or any(pid not in gt.wTi for pid in hypotheses.pano_ids):
+        return None
+    wTi = np.array([gt.wTi[pid] for pid in hypotheses.pano_ids])
+    return cv.between(wTi[hypotheses.pano_a], wTi[hypotheses.pano_b])
+
+
+def hypothesis_labels(hypotheses: Hypotheses, tour: Tour) -> np.ndarray | None:
+    aTb_true = true_relative_poses(hypotheses, tour)
+    if aTb_true is None:
+        return None
+    return oracle_labels(hypotheses.aTb, aTb_true, hypotheses.wdo_type, tour.camera_height_m)
+
+
+# ------------------------------------------------------------------ oracle
+
+
+class OracleVerifier:
+    """Right or wrong from ground truth: the method's upper bound."""
+
+    name = "oracle"
+    default_threshold = PAPER_THRESHOLD
+
+    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
+        labels = hypothesis_labels(hypotheses, tour)
+        if labels is None:
+            raise TourError(
+                f"{tour.root / 'zind_data.json'}: verifier=oracle needs ground-truth poses of every pano"
+            )
+        if progress is not None:
+            progress(1.0)
+        return labels.astype(np.float64)
+
+
+# ------------------------------------------------------------------ geometric
+
+GEOMETRIC_RESOLUTION_M = 0.05
+GEOMETRIC_SIZE = int(bev_lib.EXTENT_M / GEOMETRIC_RESOLUTION_M)
+WDO_MATCH_DISTANCE_M = 0.3
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    """NCC of two grey images over a mask; 0 when fewer than 200 pixels overlap."""
+    if int(mask.sum()) < 200:
+        return 0.0
+    x = a[mask].astype(np.float64)
+    y = b[mask].astype(np.float64)
+    x -= x.mean()
+    y -= y.mean()
+    denominator = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / denominator) if denominator > 1e-9 else 0.0
+
+
+class GeometricVerifier:
+    """A hand-weighted score from layout geometry and BEV texture agreement.
+
+    Same-room hypotheses (rotation case 0) must overlap (IoU of the two room
+    shapes), see each other's camera inside the room, agree on the other
+    W/D/O and on floor / ceiling texture where both see it. Cross-wall ones
+    (case 180) must not penetrate each other's free space.
+    """
+
+    name = "geometric"
+    default_threshold = 0.5
+
+    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
+        n = len(hypotheses)
+        ids = hypotheses.pano_ids
+        shapes = {
+            pid: shapely.make_valid(Polygon(tour.layouts[pid].polygon).simplify(0.02))
+            for pid in ids
+        }
+        small = {
+            pid: (
+                cv2.cvtColor(
+                    bev_lib.downsample(bevs[pid].floor, GEOMETRIC_SIZE), cv2.COLOR_BGR2GRAY
+                ),
+                cv2.cvtColor(
+                    bev_lib.downsample(bevs[pid].ceiling, GEOMETRIC_SIZE), cv2.COLOR_BGR2GRAY
+                ),
+                bev_lib.downsample(bevs[pid].floor_mask, GEOMETRIC_SIZE) > 127,
+            )
+            for pid in ids
+        }
+        scores = np.zeros(n)
+        for k in range(n):
+            a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
+            aTb = hypotheses.aTb[k]
+            shape_a = shapes[a]
+            shape_b = shapely.affinity.affine_transform(
+                shapes[b],
+                [np.cos(aTb[2]), -np.sin(aTb[2]), np.sin(aTb[2]), np.cos(aTb[2]), aTb[0], aTb[1]],
+            )
+            inter = shape_a.intersection(shape_b).area
+            union = shape_a.union(shape_b).area
+            iou = inter / union if union > 0 else 0.0
+            penetration = inter / max(min(shape_a.area, shape_b.area), 1e-6)
+            b_in_a = shape_a.contains(shapely.Point(aTb[0], aTb[1]))
+            a_in_b = shape_b.contains(shapely.Point(0.0, 0.0))
+            agreement = self._wdo_agreement(
+                tour, a, b, aTb, hypotheses.wdo_a[k], hypotheses.wdo_b[k]
+            )
+            if hypotheses.rotation_case[k] == 0:
+                floor_a, ceiling_a, mask_a = small[a]
+                floor_b, ceiling_b, mask_b = small[b]
+                warped = [
+                    bev_lib.warp_to(
+                        view, aTb, GEOMETRIC_RESOLUTION_M, GEOMETRIC_SIZE, GEOMETRIC_RESOLUTION_M
+                    )
+                    for view in (floor_b, ceiling_b)
+                ]
+                warped_mask = (
+                    bev_lib.warp_to(
+                        mask_b.astype(np.uint8),
+                        aTb,
+                        GEOMETRIC_RESOLUTION_M,
+                        GEOMETRIC_SIZE,
+                        GEOMETRIC_RESOLUTION_M,
+                        cv2.INTER_NEAREST,
+                    )
+                    > 0
+                )
+                both = mask_a & warped_mask
+                ncc = 0.5 * (
+                    normalized_cross_correlation(floor_a, warped[0], both)
+                    + normalized_cross_correlation(ceiling_a, warped[1], both)
+                )
+                logit = -6.0 + 7.0 * iou + 3.0 * ncc + 0.8 * agreement + 1.0 * (b_in_a + a_in_b)
+            else:
+                logit = 2.0 - 12.0 * penetration + 0.8 * agreement - 2.0 * (b_in_a + a_in_b)
+            scores[k] = _sigmoid(logit)
+            if progress is not None and k % 256 == 0:
+                progress(k / max(n, 1))
+        return scores
+
+    @staticmethod
+    def _wdo_agreement(
+        tour: Tour, a: str, b: str, aTb: np.ndarray, skip_a: int, skip_b: int
+    ) -> float:
+        """Other W/D/O of b that land on a W/D/O of a of the same type, minus those that clash."""
+        wdos_a = [w for i, w in enumerate(tour.layouts[a].wdos) if i != skip_a]
+        wdos_b = [w for i, w in enumerate(tour.layouts[b].wdos) if i != skip_b]
+        if not wdos_a or not wdos_b:
+            return 0.0
+        centres_a = np.array([w.centre for w in wdos_a])
+        centres_b = cv.transform_points(aTb, np.array([w.centre for w in wdos_b]))
+        distance = np.linalg.norm(centres_a[:, None] - centres_b[None], axis=2)
+        same_type = np.array([[wa.kind == wb.kind for wb in wdos_b] for wa in wdos_a])
+        close = distance < WDO_MATCH_DISTANCE_M
+        return float((close & same_type).any(axis=1).sum() - (close & ~same_type).any(axis=1).sum())
+
+
+# ------------------------------------------------------------------ onnx
+
+
+@dataclass(frozen=True)
+class ModelCard:
+    """What the pipeline needs to know about a verifier model (``models/verifier.json``)."""
+
+    path: Path
+    sha256: str
+    input_name: str
+    size: int
+    resolution_m: float
+    channels: list[str]  # e.g. ["floor_a", "floor_b", "ceiling_a", "ceiling_b"], 3 each (RGB)
+    mean: float
+    std: float
+    threshold: float
+
+    @staticmethod
+    def read(model_path: Path) -> ModelCard:
+        card_path = model_path.with_suffix(".json")
+        if not card_path.is_file():
+            raise TourError(
+                f"{card_path}: model card missing; a verifier model needs its card beside it"
+            )
+        try:
+            card = json.loads(card_path.read_text())
+            spec = card["input"]
+            return ModelCard(
+                path=model_path,
+                sha256=card["sha256"],
+                input_name=spec["name"],
+                size=int(spec["size"]),
+                resolution_m=float(spec["resolution_m"]),
+                channels=list(spec["channels"]),
+                mean=float(spec.get("mean", 0.0)),
+                std=float(spec.get("std", 1.0)),
+                threshold=float(card.get("threshold", 0.5)),
+            )
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+            raise TourError(f"{card_path}: malformed model card ({error!r})") from None
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+VIEWS = ("floor_a", "floor_b", "ceiling_a", "ceiling_b", "floor_mask_a", "floor_mask_b")
+
+
+def verifier_inputs(
+    hypotheses: Hypotheses,
+    bevs: dict[str, PanoBEV],
+    size: int,
+    resolution_m: float,
+    channels: list[str],
+) -> np.ndarray:
+    """(n, 3 * len(channels) or 1 per mask, size, size) float32 in [0, 1]: each hypothesis's aligned views.
+
+    Views a are pano a's BEVs resampled to (size, resolution); views b are pano
+    b's BEVs warped by aTb into a's frame. Colour views are RGB.
+    """
+    unknown = [c for c in channels if c not in VIEWS]
+    if unknown:
+        raise TourError(f"model card: unknown input channel(s) {unknown}; known: {list(VIEWS)}")
+    ids = hypotheses.pano_ids
+    planes = {"floor": "floor", "ceiling": "ceiling", "floor_mask": "floor_mask"}
+    own_cache: dict[tuple[str, str], np.ndarray] = {}
+    batch = []
+    for k in range(len(hypotheses)):
+        a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
+        stack = []
+        for channel in channels:
+            plane, side = channel.rsplit("_", 1)
+            attribute = planes[plane]
+            if side == "a":
+                key = (a, attribute)
+                if key not in own_cache:
+                    source = getattr(bevs[a], attribute)
+                    own_cache[key] = bev_lib.warp_to(
+                        source,
+                        np.zeros(3),
+                        bevs[a].resolution_m,
+                        size,
+                        resolution_m,
+                        cv2.INTER_AREA,
+                    )
+                view = own_cache[key]
+            else:
+                view = bev_lib.warp_to(
+                    getattr(bevs[b], attribute),
+                    hypotheses.aTb[k],
+                    bevs[b].resolution_m,
+                    size,
+                    resolution_m,
+                )
+            if view.ndim == 3:
+                stack.append(view[..., ::-1].transpose(2, 0, 1))
+            else:
+                stack.append(view[None])
+        batch.append(np.concatenate(stack, axis=0))
+    if not batch:
+        return np.zeros((0, 0, size, size), np.float32)
+    return np.stack(batch).astype(np.float32) / 255.0
+
+
+class OnnxVerifier:
+    """A learned verifier run with onnxruntime on the CPU, in batches."""
+
+    name = "onnx"
+
+    def __init__(self, model_path: Path, batch_size: int = 64, threads: int | None = None):
+        import onnxruntime as ort
+
+        model_path = Path(model_path)
+        if not model_path.is_file():
+            raise TourError(f"{model_path}: verifier model not found")
+        self.card = ModelCard.read(model_path)
+        actual = file_sha256(model_path)
+        if actual != self.card.sha256:
+            raise TourError(
+                f"{model_path}: sha256 {actual[:12]}... does not match its model card ({self.card.sha256[:12]}...); "
+                "the model file and its card belong together"
+            )
+        options = ort.SessionOptions()
+        threads = (
+            threads if threads is not None else int(os.environ.get("OMP_NUM_THREADS", "0") or 0)
+        )
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(
+            str(model_path), options, providers=["CPUExecutionProvider"]
+        )
+        model_input = self.session.get_inputs()[0]
+        expected_channels = sum(1 if "mask" in c else 3 for c in self.card.channels)
+        shape = model_input.shape
+        if (
+            model_input.name != self.card.input_name
+            or len(shape) != 4
+            or shape[1] != expected_channels
+            or shape[2] != self.card.size
+            or shape[3] != self.card.size
+        ):
+            raise TourError(
+                f"{model_path}: input {model_input.name}{shape} does not match its card "
+                f"({self.card.input_name}, {expected_channels} channels, {self.card.size}x{self.card.size})"
+            )
+        self.default_threshold = self.card.threshold
+        self.batch_size = batch_size
+
+    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
+        n = len(hypotheses)
+        scores = np.zeros(n)
+        for start in range(0, n, self.batch_size):
+            index = np.arange(start, min(start + self.batch_size, n))
+            inputs = verifier_inputs(
+                hypotheses.subset(index),
+                bevs,
+                self.card.size,
+                self.card.resolution_m,
+                self.card.channels,
+            )
+            inputs = (inputs - self.card.mean) / self.card.std
+            logits = self.session.run(None, {self.card.input_name: inputs})[0]
+            scores[index] = _softmax_match(logits)
+            if progress is not None:
+                progress(index[-1] / n)
+        return scores
+
+
+def _softmax_match(logits: np.ndarray) -> np.ndarray:
+    """Probability of class 1 (match) from (n, 2) logits, or (n,) / (n, 1) probabilities."""
+    logits = np.asarray(logits, dtype=np.float64)
+    if logits.ndim == 2 and logits.shape[1] == 2:
+        shifted = logits - logits.max(axis=1, keepdims=True)
+        exp = np.exp(shifted)
+        return exp[:, 1] / exp.sum(axis=1)
+    return logits.reshape(-1)
+
+
+# ------------------------------------------------------------------ stage
+
+
+def make_verifier(options: ReconstructOptions, tour: Tour | None = None) -> Verifier:
+    name = options.verifier
+    if name is None:
+        name = (
+            "onnx"
+            if (Path(options.model) if options.model else DEFAULT_MODEL).is_file()
+            else "geometric"
+        )
+    if name == "oracle":
+        return OracleVerifier()
+    if name == "geometric":
+        return GeometricVerifier()
+    return OnnxVerifier(Path(options.model) if options.model else DEFAULT_MODEL)
+
+
+def score_hypotheses(
+    verifier: Verifier,
+    hypotheses: Hypotheses,
+    tour: Tour,
+    bevs: dict[str, PanoBEV],
+    threshold: float | None = None,
+    progress: Progress | None = None,
+) -> ScoredHypotheses:
+    start = time.perf_counter()
+    scores = verifier.score(hypotheses, tour, bevs, progress) if len(hypotheses) else np.zeros(0)
+    seconds = time.perf_counter() - start
+    return ScoredHypotheses(
+        scores=np.clip(scores, 0.0, 1.0),
+        threshold=verifier.default_threshold if threshold is None else threshold,
+        verifier=verifier.name,
+        seconds=seconds,
+        labels=hypothesis_labels(hypotheses, tour),
+    )
+
+
+def join_scored(parts: list[ScoredHypotheses]) -> ScoredHypotheses:
+    labels = [p.labels for p in parts]
+    return ScoredHypotheses(
+        scores=np.concatenate([p.scores for p in parts]) if parts else np.zeros(0),
+        threshold=parts[0].threshold,
+        verifier=parts[0].verifier,
+        seconds=sum(p.seconds for p in parts),
+        labels=None if any(x is None for x in labels) else np.concatenate(labels),
+    )
