@@ -9,9 +9,7 @@ unfinished stage. Big arrays stay on disk, never in a broker message.
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import bev, export, hypotheses, posegraph, stitch, verify
+from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
 
@@ -32,21 +31,6 @@ Progress = Callable[[str, float], None]
 
 def _no_progress(stage: str, fraction: float) -> None:
     return None
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that a crash leaves either the old file or the new one, never half."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 @dataclass(frozen=True)
@@ -100,7 +84,7 @@ def _stage_count(stage: str, value: Any) -> int:
         return len(value.components)
     if stage == "stitch":
         return len(value.rooms)
-    return int(value)
+    return 4  # export: the four output files
 
 
 def _compute(
@@ -128,6 +112,7 @@ def _compute(
             workspace.load("hypotheses"),
             tour,
             workspace.load("bev"),
+            threshold=options.threshold,
             progress=report,
         )
     if stage == "posegraph":
@@ -176,6 +161,9 @@ def run_stage(
     timings[stage] = {"seconds": round(seconds, 4), "count": result.count}
     workspace.save("timings", timings)
     if stage == "export":
+        # The report written by the stage could not know the stage's own time yet.
+        value["stages"] = timings
+        atomic_write_json(workspace.out_dir / "report.json", value)
         workspace.save(stage, value)
     progress(stage, 1.0)
     return result
@@ -194,7 +182,11 @@ def verify_chunk(
     bounds = np.linspace(0, len(all_hypotheses), n_chunks + 1).astype(int)
     part = all_hypotheses.subset(np.arange(bounds[chunk], bounds[chunk + 1]))
     scored = verify.score_hypotheses(
-        verify.make_verifier(options, tour), part, tour, workspace.load("bev")
+        verify.make_verifier(options, tour),
+        part,
+        tour,
+        workspace.load("bev"),
+        threshold=options.threshold,
     )
     workspace.save(f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}", scored)
     return len(part)

@@ -1,0 +1,403 @@
+"""Stage "export": the output files of ``../shared/spec/outputs.md``, each written atomically.
+
+``floorplan.geojson``, ``floorplan.png``, ``alignments.json`` and ``report.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from shapely.geometry import mapping
+from shapely.geometry.base import BaseGeometry
+
+from pipeline import __version__
+from pipeline import conventions as cv
+from pipeline.data import Tour
+from pipeline.files import atomic_write_bytes, atomic_write_json
+from pipeline.hypotheses import Hypotheses
+from pipeline.options import ReconstructOptions
+from pipeline.posegraph import PoseGraphResult
+from pipeline.stitch import Floorplan
+from pipeline.verify import ScoredHypotheses
+
+WDO_MERGE_DISTANCE_M = 0.3
+# BGR colours of the drawing.
+WDO_COLOURS = {"door": (40, 110, 230), "window": (230, 160, 30), "opening": (60, 180, 60)}
+ROOM_PALETTE = [
+    (214, 232, 246), (220, 240, 220), (246, 226, 214), (236, 220, 242), (214, 244, 244),
+    (240, 240, 208), (228, 228, 228), (246, 214, 228), (206, 226, 236), (230, 246, 214),
+]  # fmt: skip
+
+
+def _round(values, digits: int = 4) -> list:
+    return [round(float(v), digits) for v in values]
+
+
+def _geometry(geometry: BaseGeometry) -> dict | None:
+    if geometry is None or geometry.is_empty:
+        return None
+    data = mapping(geometry)
+    return json.loads(json.dumps(data, default=float))
+
+
+def placed_wdos(tour: Tour, poses: PoseGraphResult) -> list[dict]:
+    """Every localized pano's W/D/O in its component's frame, one per physical object.
+
+    A door seen by three panos appears once: the sighting from the pano nearest
+    to it (its ends are the most certain) is kept.
+    """
+    kept: list[dict] = []
+    candidates = []
+    for pano_id, component in poses.component_of.items():
+        if component is None:
+            continue
+        wTi = poses.wTi[pano_id]
+        for index, wdo in enumerate(tour.layouts[pano_id].wdos):
+            ends = cv.transform_points(wTi, np.stack([wdo.start, wdo.end]))
+            distance = float(np.linalg.norm(wdo.centre))
+            candidates.append((distance, pano_id, index, wdo.kind, component, ends))
+    for _distance, pano_id, index, kind, component, ends in sorted(candidates, key=lambda c: c[0]):
+        centre = ends.mean(axis=0)
+        duplicate = any(
+            k["kind"] == kind
+            and k["component"] == component
+            and np.linalg.norm(k["centre"] - centre) < WDO_MERGE_DISTANCE_M
+            for k in kept
+        )
+        if not duplicate:
+            kept.append(
+                {
+                    "kind": kind,
+                    "component": component,
+                    "pano_id": pano_id,
+                    "wdo": index,
+                    "ends": ends,
+                    "centre": centre,
+                }
+            )
+    return kept
+
+
+def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) -> dict:
+    features = []
+    for pano_id in tour.pano_ids:
+        component = poses.component_of.get(pano_id)
+        wTi = poses.wTi.get(pano_id)
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": None
+                if wTi is None
+                else {"type": "Point", "coordinates": _round(wTi[:2])},
+                "properties": {
+                    "kind": "pano",
+                    "pano_id": pano_id,
+                    "yaw_deg": None if wTi is None else round(cv.yaw_deg(wTi), 4),
+                    "component": component,
+                    "room": floorplan.room_of.get(pano_id),
+                },
+            }
+        )
+    for room in floorplan.rooms:
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": _geometry(room.shape),
+                "properties": {
+                    "kind": "room",
+                    "room": room.room,
+                    "component": room.component,
+                    "panos": room.panos,
+                    "area_m2": round(room.area_m2, 3),
+                },
+            }
+        )
+    for component, floor in sorted(floorplan.floors.items()):
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": _geometry(floor),
+                "properties": {
+                    "kind": "floor",
+                    "component": component,
+                    "area_m2": round(float(floor.area), 3),
+                },
+            }
+        )
+    for wdo in placed_wdos(tour, poses):
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": [_round(p) for p in wdo["ends"]]},
+                "properties": {
+                    "kind": wdo["kind"],
+                    "pano_id": wdo["pano_id"],
+                    "wdo": wdo["wdo"],
+                    "component": wdo["component"],
+                },
+            }
+        )
+    return {
+        "type": "FeatureCollection",
+        "properties": {
+            "units": "meters",
+            "software": "panoplan",
+            "version": __version__,
+            "components": [
+                {"component": i, "panos": panos} for i, panos in enumerate(poses.components)
+            ],
+            "camera_height_m": round(tour.camera_height_m, 4),
+        },
+        "features": features,
+    }
+
+
+def alignments_json(
+    hypotheses: Hypotheses, scored: ScoredHypotheses, poses: PoseGraphResult
+) -> list[dict]:
+    ids = hypotheses.pano_ids
+    order = np.argsort(-scored.scores, kind="stable")
+    return [
+        {
+            "id": f"h{k:06d}",
+            "pano_a": ids[hypotheses.pano_a[k]],
+            "pano_b": ids[hypotheses.pano_b[k]],
+            "wdo_type": str(hypotheses.wdo_type[k]),
+            "wdo_a": int(hypotheses.wdo_a[k]),
+            "wdo_b": int(hypotheses.wdo_b[k]),
+            "rotation_case": int(hypotheses.rotation_case[k]),
+            "relative_pose": {
+                "x": round(float(hypotheses.aTb[k, 0]), 4),
+                "y": round(float(hypotheses.aTb[k, 1]), 4),
+                "yaw_deg": round(float(np.rad2deg(hypotheses.aTb[k, 2])), 4),
+            },
+            "score": round(float(scored.scores[k]), 6),
+            "accepted": bool(poses.accepted[k]),
+            "decision": None,
+        }
+        for k in order
+    ]
+
+
+# ------------------------------------------------------------------ drawing
+
+
+def _component_bounds(
+    geometries: list[BaseGeometry], points: np.ndarray
+) -> tuple[float, float, float, float]:
+    boxes = [g.bounds for g in geometries if g is not None and not g.is_empty]
+    if len(points):
+        boxes.append((*points.min(axis=0), *points.max(axis=0)))
+    boxes = np.array(boxes)
+    return (
+        boxes[:, 0].min() - 0.5,
+        boxes[:, 1].min() - 0.5,
+        boxes[:, 2].max() + 0.5,
+        boxes[:, 3].max() + 0.5,
+    )
+
+
+def _rings(geometry: BaseGeometry) -> list[np.ndarray]:
+    polygons = getattr(geometry, "geoms", [geometry])
+    rings = []
+    for polygon in polygons:
+        if hasattr(polygon, "exterior") and not polygon.is_empty:
+            rings.append(np.asarray(polygon.exterior.coords))
+            rings.extend(np.asarray(interior.coords) for interior in polygon.interiors)
+    return rings
+
+
+def draw_floorplan(
+    tour: Tour, poses: PoseGraphResult, floorplan: Floorplan, max_width_px: int = 3200
+) -> np.ndarray:
+    """Top-down BGR drawing of every component, side by side, with a scale bar and a legend."""
+    wdos = placed_wdos(tour, poses)
+    components = range(len(poses.components))
+    bounds = []
+    for c in components:
+        geometries = [r.shape for r in floorplan.rooms if r.component == c]
+        points = np.array([poses.wTi[p][:2] for p in poses.components[c]])
+        bounds.append(_component_bounds(geometries, points))
+    widths = [b[2] - b[0] for b in bounds]
+    heights = [b[3] - b[1] for b in bounds]
+    gap_m = 1.0
+    total_width_m = sum(widths) + gap_m * (len(widths) - 1)
+    scale = float(np.clip(max_width_px / max(total_width_m, 1e-3), 20.0, 80.0))  # px per meter
+    margin_top, margin_bottom = 40, 90
+    width_px = int(total_width_m * scale) + 40
+    height_px = int(max(heights) * scale) + margin_top + margin_bottom
+    width_px = max(width_px, 520)
+    image = np.full((height_px, width_px, 3), 255, np.uint8)
+    offset_x_m = 0.0
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for c in components:
+        x0, y0, x1, y1 = bounds[c]
+
+        def to_px(points: np.ndarray, x0=x0, y1=y1, base=offset_x_m) -> np.ndarray:
+            points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+            col = 20 + (base + points[:, 0] - x0) * scale
+            row = margin_top + (y1 - points[:, 1]) * scale
+            return np.round(np.stack([col, row], axis=1) * 16).astype(np.int32)  # 4 fractional bits
+
+        rooms = [r for r in floorplan.rooms if r.component == c]
+        for room in rooms:
+            for ring in _rings(room.shape)[:1]:
+                cv2.fillPoly(
+                    image,
+                    [to_px(ring)],
+                    ROOM_PALETTE[room.room % len(ROOM_PALETTE)],
+                    cv2.LINE_AA,
+                    4,
+                )
+        for room in rooms:
+            for ring in _rings(room.shape):
+                cv2.polylines(image, [to_px(ring)], True, (60, 60, 60), 2, cv2.LINE_AA, 4)
+        for edge in poses.edges:
+            a, b = poses.pano_ids[edge.a], poses.pano_ids[edge.b]
+            if poses.component_of.get(a) == c:
+                pa, pb = to_px(poses.wTi[a][:2])[0], to_px(poses.wTi[b][:2])[0]
+                cv2.line(image, tuple(pa), tuple(pb), (170, 170, 170), 1, cv2.LINE_AA, 4)
+        for wdo in wdos:
+            if wdo["component"] == c:
+                ends = to_px(wdo["ends"])
+                cv2.line(
+                    image,
+                    tuple(ends[0]),
+                    tuple(ends[1]),
+                    WDO_COLOURS[wdo["kind"]],
+                    5,
+                    cv2.LINE_AA,
+                    4,
+                )
+        for pano_id in poses.components[c]:
+            wTi = poses.wTi[pano_id]
+            centre = to_px(wTi[:2])[0]
+            tip = to_px(wTi[:2] + 0.45 * np.array([np.cos(wTi[2]), np.sin(wTi[2])]))[0]
+            cv2.line(image, tuple(centre), tuple(tip), (0, 0, 0), 2, cv2.LINE_AA, 4)
+            cv2.circle(image, tuple(centre), 5 * 16, (30, 30, 200), -1, cv2.LINE_AA, 4)
+        label_at = (int(20 + offset_x_m * scale), 26)
+        cv2.putText(
+            image,
+            f"component {c} ({len(poses.components[c])} panos)",
+            label_at,
+            font,
+            0.55,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
+        offset_x_m += widths[c] + gap_m
+
+    # Scale bar: the largest round length under a quarter of the width.
+    bar_m = max(
+        m for m in (0.5, 1, 2, 5, 10, 20, 50) if m * scale <= max(width_px / 4, 0.5 * scale)
+    )
+    y = height_px - 55
+    cv2.rectangle(image, (20, y), (20 + int(bar_m * scale), y + 8), (0, 0, 0), -1)
+    cv2.putText(
+        image,
+        f"{bar_m:g} m",
+        (26 + int(bar_m * scale), y + 9),
+        font,
+        0.5,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
+    legend = [
+        ("door", WDO_COLOURS["door"]),
+        ("window", WDO_COLOURS["window"]),
+        ("opening", WDO_COLOURS["opening"]),
+    ]
+    x = 20
+    y = height_px - 20
+    for name, colour in legend:
+        cv2.line(image, (x, y - 5), (x + 24, y - 5), colour, 5)
+        cv2.putText(image, name, (x + 30, y), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 110
+    cv2.circle(image, (x + 8, y - 5), 5, (30, 30, 200), -1)
+    cv2.putText(image, "pano + heading", (x + 20, y), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    x += 160
+    cv2.line(image, (x, y - 5), (x + 24, y - 5), (170, 170, 170), 1)
+    cv2.putText(image, "verified edge", (x + 30, y), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return image
+
+
+# ------------------------------------------------------------------ report and files
+
+
+def build_report(
+    tour: Tour,
+    hypotheses: Hypotheses,
+    scored: ScoredHypotheses,
+    poses: PoseGraphResult,
+    floorplan: Floorplan,
+    timings: dict,
+    options: ReconstructOptions,
+) -> dict:
+    verify_seconds = timings.get("verify", {}).get("seconds", scored.seconds)
+    report = {
+        "version": __version__,
+        "options": options.model_dump(),
+        "layouts": tour.layout_source,
+        "verifier": scored.verifier,
+        "threshold": scored.threshold,
+        "camera_height_m": round(tour.camera_height_m, 4),
+        "camera_height_source": tour.camera_height_source,
+        "panos": len(tour.panos),
+        "hypotheses": len(hypotheses),
+        "hypotheses_by_type": {t: int((hypotheses.wdo_type == t).sum()) for t in cv.WDO_TYPES},
+        "verified_edges": int((scored.scores >= scored.threshold).sum()),
+        "accepted_hypotheses": int(poses.accepted.sum()),
+        "verification_hypotheses_per_second": round(len(hypotheses) / verify_seconds, 1)
+        if verify_seconds
+        else None,
+        "posegraph": {
+            "pair_edges": len(poses.edges),
+            "dropped_outliers": poses.dropped_outliers,
+            "error_before": round(poses.error_before, 6),
+            "error_after": round(poses.error_after, 6),
+        },
+        "components": [len(c) for c in poses.components],
+        "rooms": len(floorplan.rooms),
+        "floor_area_m2": {str(c): round(float(f.area), 3) for c, f in floorplan.floors.items()},
+        "stages": dict(timings),
+        "warnings": list(tour.warnings),
+    }
+    if scored.labels is not None:
+        report["oracle_right_hypotheses"] = int(scored.labels.sum())
+    if len(hypotheses) == 0:
+        report["warnings"].append(
+            "no alignment hypotheses: no pair of panos shares a door, window or opening of similar width"
+        )
+    elif report["verified_edges"] == 0:
+        report["warnings"].append(
+            f"no hypothesis scored at least the threshold {scored.threshold}: every pano is its own component"
+        )
+    return report
+
+
+def write_outputs(
+    out_dir: Path,
+    tour: Tour,
+    hypotheses: Hypotheses,
+    scored: ScoredHypotheses,
+    poses: PoseGraphResult,
+    floorplan: Floorplan,
+    timings: dict,
+    options: ReconstructOptions,
+) -> dict:
+    """Write the four output files; returns the report."""
+    out_dir = Path(out_dir)
+    report = build_report(tour, hypotheses, scored, poses, floorplan, timings, options)
+    atomic_write_json(out_dir / "floorplan.geojson", floorplan_geojson(tour, poses, floorplan))
+    atomic_write_json(out_dir / "alignments.json", alignments_json(hypotheses, scored, poses))
+    ok, png = cv2.imencode(".png", draw_floorplan(tour, poses, floorplan))
+    if not ok:
+        raise RuntimeError("PNG encoding of the floorplan failed")
+    atomic_write_bytes(out_dir / "floorplan.png", png.tobytes())
+    atomic_write_json(out_dir / "report.json", report)
+    return report
