@@ -25,11 +25,12 @@ from pipeline.data import RoomLayout
 WIDTH_RATIO_RANGE = (0.65, 1.0)
 MAX_AXIS_CORRECTION_RAD = np.deg2rad(15.0)
 AXIS_KAPPA = 20.0
-#: Across a wall (rotation case 180) the two rooms' W/D/O lie on opposite faces of
+#: Across a wall (rotation case 180) the two rooms' doors lie on opposite faces of
 #: the wall. Annotated layouts trace wall faces, so b is pushed back by a typical
-#: interior wall (2x4 studs and drywall, about 0.12 m). Predicted layouts carry
-#: their own boundary bias, so they get no offset.
-WALL_THICKNESS_M = {"gt": 0.12}
+#: interior wall (2x4 studs and drywall, about 0.12 m). Openings are often no wall
+#: at all (one open space split into partial rooms) and predicted layouts carry
+#: their own boundary bias, so those get no offset.
+WALL_THICKNESS_M = {("gt", "door"): 0.12}
 
 
 @dataclass
@@ -44,49 +45,36 @@ class Hypotheses:
     wdo_b: np.ndarray
     rotation_case: np.ndarray  # (n,) 0 or 180
     aTb: np.ndarray  # (n, 3)
+    wdo_angle_b: np.ndarray  # (n,) direction of b's W/D/O (start -> end) in b's frame, radians
+
+    ROWS = ("pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "aTb", "wdo_angle_b")
 
     def __len__(self) -> int:
         return len(self.pano_a)
 
     def subset(self, index: np.ndarray) -> Hypotheses:
+        return Hypotheses(self.pano_ids, *(getattr(self, name)[index] for name in self.ROWS))
+
+    @staticmethod
+    def empty(pano_ids: list[str]) -> Hypotheses:
+        int_rows = [np.zeros(0, int)] * 2
         return Hypotheses(
-            self.pano_ids,
-            self.pano_a[index],
-            self.pano_b[index],
-            self.wdo_type[index],
-            self.wdo_a[index],
-            self.wdo_b[index],
-            self.rotation_case[index],
-            self.aTb[index],
+            pano_ids,
+            *int_rows,
+            np.zeros(0, "<U7"),
+            *int_rows,
+            np.zeros(0, int),
+            np.zeros((0, 3)),
+            np.zeros(0),
         )
 
     @staticmethod
     def concatenate(parts: list[Hypotheses], pano_ids: list[str]) -> Hypotheses:
         if not parts:
-            return Hypotheses(
-                pano_ids,
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros(0, dtype="<U7"),
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros((0, 3)),
-            )
+            return Hypotheses.empty(pano_ids)
         return Hypotheses(
             pano_ids,
-            *(
-                np.concatenate([getattr(p, name) for p in parts])
-                for name in (
-                    "pano_a",
-                    "pano_b",
-                    "wdo_type",
-                    "wdo_a",
-                    "wdo_b",
-                    "rotation_case",
-                    "aTb",
-                )
-            ),
+            *(np.concatenate([getattr(p, name) for p in parts]) for name in Hypotheses.ROWS),
         )
 
 
@@ -166,12 +154,15 @@ def pair_hypotheses(
         [c * centre_b[:, 0] - s * centre_b[:, 1], s * centre_b[:, 0] + c * centre_b[:, 1]], 1
     )
     # b's W/D/O centre sits on the far face of the wall for case 180: outwards from a.
-    thickness = (
-        WALL_THICKNESS_M.get(layout_a.source, 0.0) if layout_a.source == layout_b.source else 0.0
+    same_source = layout_a.source == layout_b.source
+    thickness = np.array(
+        [WALL_THICKNESS_M.get((layout_a.source, k), 0.0) if same_source else 0.0 for k in kinds]
     )
     length_a = np.maximum(np.linalg.norm(dir_a, axis=1, keepdims=True), 1e-9)
     outward_a = np.column_stack([dir_a[:, 1], -dir_a[:, 0]]) / length_a
-    translation = centre_a - rotated_b + np.where(case[:, None] == 180, thickness * outward_a, 0.0)
+    translation = (
+        centre_a - rotated_b + np.where(case[:, None] == 180, thickness[:, None] * outward_a, 0.0)
+    )
     n = len(rows)
     return Hypotheses(
         [],
@@ -182,6 +173,7 @@ def pair_hypotheses(
         wdo_b,
         case,
         np.column_stack([translation, yaw]),
+        np.arctan2(dir_b[:, 1], dir_b[:, 0]),
     )
 
 

@@ -30,7 +30,10 @@ CLUSTER_ROTATION_RAD = np.deg2rad(5.0)
 CLUSTER_TRANSLATION_M = 0.3
 OUTLIER_ROTATION_RAD = np.deg2rad(10.0)
 OUTLIER_TRANSLATION_M = 0.6
-SIGMA_TRANSLATION_M = 0.05
+#: Edge noise. Same-room alignments pin both axes; across a wall the offset
+#: along the wall normal is the wall's unknown thickness, so it is looser there.
+SIGMA_ALONG_WALL_M = 0.05
+SIGMA_ACROSS_WALL_M = {0: 0.05, 180: 0.2}
 SIGMA_ROTATION_RAD = np.deg2rad(1.0)
 HUBER_K = 1.345
 
@@ -42,6 +45,23 @@ class PairEdge:
     aTb: np.ndarray
     weight: float
     hypotheses: np.ndarray  # indices of the hypotheses averaged into it
+    rotation_case: int = 0  # of the heaviest hypothesis
+    wdo_angle_b: float = 0.0  # its W/D/O direction in b's frame
+
+    def noise_model(self) -> gtsam.noiseModel.Base:
+        """Huber-robust Gaussian, anisotropic along / across the matched wall (in b's frame)."""
+        c, s = np.cos(self.wdo_angle_b), np.sin(self.wdo_angle_b)
+        axes = np.array([[c, -s], [s, c]])  # columns: along the wall, across it
+        sigmas = np.array([SIGMA_ALONG_WALL_M, SIGMA_ACROSS_WALL_M[self.rotation_case]])
+        covariance = np.zeros((3, 3))
+        covariance[:2, :2] = axes @ np.diag(sigmas**2) @ axes.T
+        covariance[2, 2] = SIGMA_ROTATION_RAD**2
+        # More agreeing hypotheses behind an edge make it more certain.
+        covariance /= max(len(self.hypotheses), 1)
+        base = gtsam.noiseModel.Gaussian.Covariance(covariance)
+        return gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), base
+        )
 
 
 @dataclass
@@ -80,9 +100,17 @@ def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> 
         support = agree.astype(float) @ scores[members]
         best = int(np.argmax(support))
         cluster = members[agree[best]]
-        weight = float(scores[cluster].sum())
+        top = cluster[np.argmax(scores[cluster])]
         edges.append(
-            PairEdge(a, b, _mean_pose(hypotheses.aTb[cluster], scores[cluster]), weight, cluster)
+            PairEdge(
+                a,
+                b,
+                _mean_pose(hypotheses.aTb[cluster], scores[cluster]),
+                float(scores[cluster].sum()),
+                cluster,
+                int(hypotheses.rotation_case[top]),
+                float(hypotheses.wdo_angle_b[top]),
+            )
         )
     return edges
 
@@ -144,15 +172,9 @@ def optimize_component(
     prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
     graph.add(gtsam.PriorFactorPose2(nodes[0], gtsam.Pose2(*initial[nodes[0]]), prior))
     for edge in edges:
-        # More agreeing hypotheses behind an edge make it more certain.
-        scale = 1.0 / np.sqrt(max(len(edge.hypotheses), 1))
-        base = gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([SIGMA_TRANSLATION_M, SIGMA_TRANSLATION_M, SIGMA_ROTATION_RAD]) * scale
+        graph.add(
+            gtsam.BetweenFactorPose2(edge.a, edge.b, gtsam.Pose2(*edge.aTb), edge.noise_model())
         )
-        noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), base
-        )
-        graph.add(gtsam.BetweenFactorPose2(edge.a, edge.b, gtsam.Pose2(*edge.aTb), noise))
     values = gtsam.Values()
     for node in nodes:
         values.insert(node, gtsam.Pose2(*initial[node]))

@@ -5,7 +5,8 @@
    placed layouts overlap with IoU >= ``ROOM_IOU`` (transitively).
 3. Per room, the most confident contour: rays cast from each pano centre hit
    every member's contour; per ray the hit with the highest confidence wins.
-   The room shape is the union of the polygons those winning hits trace.
+   The room shape is the union of the polygons those winning hits trace and of
+   the region inside every member's contour (rays miss what a corner hides).
 4. The floor of a component is the union of its room shapes (shapely).
 """
 
@@ -109,9 +110,10 @@ def most_confident_shape(
             [np.cos(angles[ok]), np.sin(angles[ok])], axis=1
         )
         shapes.append(_valid(points))
-    if not shapes:
-        return shapely.union_all([_valid(c) for c in contours])
-    return shapely.union_all(shapes)
+    # Rays see only the star-shaped part around each origin; the region that every
+    # member's contour calls interior (e.g. the far leg of an L) is kept too.
+    consensus = shapely.intersection_all([_valid(c) for c in contours])
+    return shapely.union_all([*shapes, consensus])
 
 
 def _polygonal(geometry: BaseGeometry) -> BaseGeometry:
