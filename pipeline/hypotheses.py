@@ -46,8 +46,12 @@ class Hypotheses:
     rotation_case: np.ndarray  # (n,) 0 or 180
     aTb: np.ndarray  # (n, 3)
     wdo_angle_b: np.ndarray  # (n,) direction of b's W/D/O (start -> end) in b's frame, radians
+    wdo_range: np.ndarray  # (n,) RMS distance of the two matched W/D/O from their cameras, m
 
-    ROWS = ("pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "aTb", "wdo_angle_b")
+    ROWS = (
+        "pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "aTb", "wdo_angle_b",
+        "wdo_range",
+    )  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.pano_a)
@@ -65,6 +69,7 @@ class Hypotheses:
             *int_rows,
             np.zeros(0, int),
             np.zeros((0, 3)),
+            np.zeros(0),
             np.zeros(0),
         )
 
@@ -174,6 +179,7 @@ def pair_hypotheses(
         case,
         np.column_stack([translation, yaw]),
         np.arctan2(dir_b[:, 1], dir_b[:, 0]),
+        np.sqrt(0.5 * (np.sum(centre_a**2, axis=1) + np.sum(centre_b**2, axis=1))),
     )
 
 

@@ -36,6 +36,7 @@ SIGMA_ALONG_WALL_M = 0.05
 SIGMA_ACROSS_WALL_M = {0: 0.05, 180: 0.2}
 SIGMA_ROTATION_RAD = np.deg2rad(1.0)
 HUBER_K = 1.345
+RANGE_SCALE_M = 1.5  # about a camera height: depth error ~ 1 + (d / h)^2
 
 
 @dataclass
@@ -47,15 +48,18 @@ class PairEdge:
     hypotheses: np.ndarray  # indices of the hypotheses averaged into it
     rotation_case: int = 0  # of the heaviest hypothesis
     wdo_angle_b: float = 0.0  # its W/D/O direction in b's frame
+    wdo_range: float = 0.0  # its W/D/O distance from the cameras, m
 
     def noise_model(self) -> gtsam.noiseModel.Base:
         """Huber-robust Gaussian, anisotropic along / across the matched wall (in b's frame)."""
         c, s = np.cos(self.wdo_angle_b), np.sin(self.wdo_angle_b)
         axes = np.array([[c, -s], [s, c]])  # columns: along the wall, across it
-        sigmas = np.array([SIGMA_ALONG_WALL_M, SIGMA_ACROSS_WALL_M[self.rotation_case]])
+        # A boundary point's depth error grows with the square of its distance.
+        growth = 1.0 + (self.wdo_range / RANGE_SCALE_M) ** 2
+        sigmas = growth * np.array([SIGMA_ALONG_WALL_M, SIGMA_ACROSS_WALL_M[self.rotation_case]])
         covariance = np.zeros((3, 3))
         covariance[:2, :2] = axes @ np.diag(sigmas**2) @ axes.T
-        covariance[2, 2] = SIGMA_ROTATION_RAD**2
+        covariance[2, 2] = (growth * SIGMA_ROTATION_RAD) ** 2
         # More agreeing hypotheses behind an edge make it more certain.
         covariance /= max(len(self.hypotheses), 1)
         base = gtsam.noiseModel.Gaussian.Covariance(covariance)
@@ -105,11 +109,17 @@ def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> 
             PairEdge(
                 a,
                 b,
-                _mean_pose(hypotheses.aTb[cluster], scores[cluster]),
+                # Inverse-variance weights: near W/D/O are measured better than far ones.
+                _mean_pose(
+                    hypotheses.aTb[cluster],
+                    scores[cluster]
+                    / (1.0 + (hypotheses.wdo_range[cluster] / RANGE_SCALE_M) ** 2) ** 2,
+                ),
                 float(scores[cluster].sum()),
                 cluster,
                 int(hypotheses.rotation_case[top]),
                 float(hypotheses.wdo_angle_b[top]),
+                float(hypotheses.wdo_range[top]),
             )
         )
     return edges
