@@ -1,0 +1,82 @@
+"""Pose-graph optimisation: a known chain of poses with loop closures and one outlier edge."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.hypotheses import Hypotheses
+from pipeline.posegraph import estimate_poses
+
+
+def _hypotheses(pano_ids, edges):
+    n = len(edges)
+    return Hypotheses(
+        pano_ids,
+        np.array([e[0] for e in edges]),
+        np.array([e[1] for e in edges]),
+        np.array(["door"] * n),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.array([e[2] for e in edges]),
+        np.zeros(n),
+        np.full(n, 1.0),
+    )
+
+
+def _aligned_errors(estimated: dict, truth: np.ndarray, pano_ids: list[str]):
+    """Errors after moving the estimate's first pano onto the truth's (each component has its own frame)."""
+    first = pano_ids[0]
+    wTe = cv.compose(truth[0], cv.inverse(estimated[first]))
+    placed = np.array([cv.compose(wTe, estimated[p]) for p in pano_ids])
+    translation = np.linalg.norm(placed[:, :2] - truth[:, :2], axis=1)
+    rotation = np.abs(cv.wrap_angle(placed[:, 2] - truth[:, 2]))
+    return translation, rotation
+
+
+def test_chain_with_loop_closures_and_one_outlier():
+    rng = np.random.default_rng(3)
+    n = 6
+    pano_ids = [f"p{i}" for i in range(n)]
+    truth = np.array([cv.pose(2.0 * i, 0.5 * np.sin(i), 0.4 * i) for i in range(n)])
+    pairs = [(i, i + 1) for i in range(n - 1)] + [(0, 2), (1, 3), (2, 4), (3, 5), (0, 5)]
+    edges = []
+    for a, b in pairs:
+        aTb = cv.between(truth[a], truth[b])
+        noise = np.array([*rng.normal(0, 0.01, 2), rng.normal(0, np.deg2rad(0.2))])
+        edges.append((a, b, aTb + noise))
+    outlier = (1, 4, cv.compose(cv.between(truth[1], truth[4]), cv.pose(1.5, -1.0, np.deg2rad(25))))
+    edges.append(outlier)
+    hypotheses = _hypotheses(pano_ids, edges)
+    result = estimate_poses(pano_ids, hypotheses, np.ones(len(edges)), threshold=0.5)
+
+    assert result.components == [pano_ids]
+    translation, rotation = _aligned_errors(result.wTi, truth, pano_ids)
+    assert translation.max() < 0.05
+    assert np.rad2deg(rotation.max()) < 0.5
+    # The outlier is rejected, every good edge used; the graph error drops.
+    assert not result.accepted[-1] and result.accepted[:-1].all()
+    assert result.dropped_outliers == 1
+    assert result.error_after < result.error_before
+
+
+def test_components_largest_first_and_low_scores_ignored():
+    pano_ids = ["a", "b", "c", "d", "e"]
+    truth = np.array([cv.pose(i, 0, 0) for i in range(5)])
+    edges = [(0, 1), (2, 3), (3, 4), (0, 4)]
+    hypotheses = _hypotheses(pano_ids, [(a, b, cv.between(truth[a], truth[b])) for a, b in edges])
+    scores = np.array([0.99, 0.99, 0.99, 0.2])  # the (a, e) edge is below the threshold
+    result = estimate_poses(pano_ids, hypotheses, scores, threshold=0.93)
+    assert result.components == [["c", "d", "e"], ["a", "b"]]
+    assert result.component_of == {"a": 1, "b": 1, "c": 0, "d": 0, "e": 0}
+    np.testing.assert_allclose(cv.between(result.wTi["c"], result.wTi["e"]), [2, 0, 0], atol=1e-6)
+    assert not result.accepted[3]
+
+
+def test_nothing_verified_leaves_every_pano_alone():
+    pano_ids = ["a", "b", "c"]
+    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(1, 0, 0))])
+    result = estimate_poses(pano_ids, hypotheses, np.array([0.1]), threshold=0.93)
+    assert result.components == [["a"], ["b"], ["c"]]
+    assert not result.accepted.any()

@@ -1,0 +1,222 @@
+"""`panoplan reconstruct` end to end on a hand-made tour, and its answers to bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline import conventions as cv
+from pipeline.cli import main
+from pipeline.contract import validate_outputs
+from pipeline.run import STAGES, Workspace
+from tests.scenes import SceneRoom, SceneWDO, two_room_scene, write_tour
+
+
+@pytest.fixture
+def tour_dir(tmp_path):
+    rooms, panos = two_room_scene()
+    return write_tour(tmp_path / "tour", rooms, panos)
+
+
+def _pano_ids(tour_dir):
+    return sorted(p.stem for p in (tour_dir / "panos").iterdir())
+
+
+def test_reconstruct_with_oracle_writes_valid_outputs_and_right_poses(tour_dir, tmp_path):
+    out = tmp_path / "out"
+    assert (
+        main(["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"])
+        == 0
+    )
+    validate_outputs(out, _pano_ids(tour_dir))
+
+    geojson = json.loads((out / "floorplan.geojson").read_text())
+    panos = {
+        f["properties"]["pano_id"]: f
+        for f in geojson["features"]
+        if f["properties"]["kind"] == "pano"
+    }
+    assert {f["properties"]["component"] for f in panos.values()} == {0}
+    # Relative poses match the scene's within 2 cm and 0.1 deg.
+    _, scene = two_room_scene()
+    truth = {p.pano_id: p.wTi for p in scene}
+    estimated = {
+        k: cv.pose(*f["geometry"]["coordinates"], np.deg2rad(f["properties"]["yaw_deg"]))
+        for k, f in panos.items()
+    }
+    a = "floor_01_partial_room_01_pano_1"
+    for b in panos:
+        error = cv.between(estimated[a], estimated[b]) - cv.between(truth[a], truth[b])
+        assert np.linalg.norm(error[:2]) < 0.02 and abs(cv.wrap_angle(error[2])) < np.deg2rad(0.1)
+    rooms = [f for f in geojson["features"] if f["properties"]["kind"] == "room"]
+    assert sorted(round(r["properties"]["area_m2"], 1) for r in rooms) == [9.0, 12.0]
+    floor = [f for f in geojson["features"] if f["properties"]["kind"] == "floor"]
+    assert floor[0]["properties"]["area_m2"] == pytest.approx(21.0, rel=0.01)
+    doors = [f for f in geojson["features"] if f["properties"]["kind"] == "door"]
+    assert len(doors) == 1  # one physical door: its three sightings (both faces) merged
+
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["stages"]) == set(STAGES)
+    assert report["camera_height_source"] == "zind_data.json"
+    assert report["camera_height_m"] == pytest.approx(1.5)
+    alignments = json.loads((out / "alignments.json").read_text())
+    assert len(alignments) == report["hypotheses"] > 0
+    assert all(item["accepted"] == (item["score"] >= 0.93) for item in alignments)
+
+
+def test_resume_reruns_only_unfinished_stages(tour_dir, tmp_path):
+    out = tmp_path / "out"
+    assert (
+        main(["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"])
+        == 0
+    )
+    workspace = Workspace(out)
+    stitched_at = workspace.path("stitch").stat().st_mtime_ns
+    workspace.path("export").unlink()
+    (out / "floorplan.geojson").unlink()
+    assert workspace.first_unfinished() == "export"
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(tour_dir),
+                "--out",
+                str(out),
+                "--verifier",
+                "oracle",
+                "--quiet",
+                "--resume",
+            ]
+        )
+        == 0
+    )
+    assert workspace.path("stitch").stat().st_mtime_ns == stitched_at
+    validate_outputs(out, _pano_ids(tour_dir))
+
+
+def test_nothing_aligns_still_writes_every_output(tmp_path):
+    # A 0.9 m door and a 0.4 m one never pair (width ratio 0.44): no hypotheses at all.
+    rooms = [
+        SceneRoom(
+            "room_01", [(0, 0), (3, 0), (3, 3), (0, 3)], [SceneWDO("door", ((3, 1), (3, 1.9)))]
+        ),
+        SceneRoom(
+            "room_02", [(5, 0), (8, 0), (8, 3), (5, 3)], [SceneWDO("door", ((5, 1), (5, 1.4)))]
+        ),
+    ]
+    _, scene = two_room_scene()
+    scene[0].room, scene[1].room = "room_01", "room_02"
+    scene[1].wTi = cv.pose(6.5, 1.5, 0.0)
+    tour = write_tour(tmp_path / "tour", rooms, scene[:2])
+    out = tmp_path / "out"
+    assert (
+        main(["reconstruct", str(tour), "--out", str(out), "--verifier", "oracle", "--quiet"]) == 0
+    )
+    validate_outputs(out, _pano_ids(tour))
+    geojson = json.loads((out / "floorplan.geojson").read_text())
+    assert [len(c["panos"]) for c in geojson["properties"]["components"]] == [1, 1]
+    report = json.loads((out / "report.json").read_text())
+    assert report["hypotheses"] == 0
+    assert any("no alignment hypotheses" in w for w in report["warnings"])
+
+
+def _expect_error(capsys, tour, out, *needles, layouts="gt"):
+    code = main(
+        [
+            "reconstruct",
+            str(tour),
+            "--out",
+            str(out),
+            "--layouts",
+            layouts,
+            "--verifier",
+            "oracle",
+            "--quiet",
+        ]
+    )
+    message = capsys.readouterr().err
+    assert code == 2, message
+    for needle in needles:
+        assert needle in message
+    assert not out.exists(), "bad input must leave nothing in OUT_DIR"
+
+
+def test_image_not_2_to_1(tour_dir, tmp_path, capsys):
+    path = tour_dir / "panos" / "floor_01_partial_room_01_pano_1.jpg"
+    cv2.imwrite(str(path), np.zeros((300, 500, 3), np.uint8))
+    _expect_error(capsys, tour_dir, tmp_path / "out", path.name, "500x300", "twice the height")
+
+
+def test_image_cannot_be_decoded(tour_dir, tmp_path, capsys):
+    path = tour_dir / "panos" / "floor_01_partial_room_02_pano_2.jpg"
+    path.write_bytes(b"not a jpeg at all")
+    _expect_error(capsys, tour_dir, tmp_path / "out", path.name, "cannot be decoded")
+
+
+def test_pano_without_layout(tour_dir, tmp_path, capsys):
+    shutil.copy(
+        tour_dir / "panos" / "floor_01_partial_room_01_pano_1.jpg",
+        tour_dir / "panos" / "extra_pano.jpg",
+    )
+    _expect_error(capsys, tour_dir, tmp_path / "out", "no layout for pano(s) extra_pano")
+
+
+def test_malformed_layout_files(tour_dir, tmp_path, capsys):
+    (tour_dir / "zind_data.json").write_text("{not json")
+    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", "not valid JSON")
+    (tour_dir / "zind_data.json").unlink()
+    (tour_dir / "horizon_net").mkdir()
+    (tour_dir / "horizon_net" / "floor_01_partial_room_01_pano_1.json").write_text(
+        '{"predictions": {}}'
+    )
+    _expect_error(
+        capsys,
+        tour_dir,
+        tmp_path / "out",
+        "floor_01_partial_room_01_pano_1.json",
+        "HorizonNet",
+        layouts="horizon_net",
+    )
+    (tour_dir / "horizon_net" / "floor_01_partial_room_01_pano_1.json").unlink()
+    (tour_dir / "horizon_net" / "someone_else.json").write_text("{}")
+    _expect_error(
+        capsys,
+        tour_dir,
+        tmp_path / "out",
+        "someone_else.json",
+        "names no pano",
+        layouts="horizon_net",
+    )
+
+
+def test_single_pano_and_zero_wdo(tmp_path, capsys):
+    rooms, panos = two_room_scene()
+    single = write_tour(tmp_path / "single", rooms, panos[:1])
+    _expect_error(capsys, single, tmp_path / "out", "only one panorama")
+    bare = [SceneRoom(r.name, r.polygon, []) for r in rooms]
+    empty = write_tour(tmp_path / "bare", bare, panos)
+    _expect_error(capsys, empty, tmp_path / "out", "no door, window or opening")
+
+
+def test_repeated_vertices_do_not_lose_hypotheses(tour_dir, tmp_path):
+    data = json.loads((tour_dir / "zind_data.json").read_text())
+    for complete in data["merger"]["floor_01"].values():
+        for partial in complete.values():
+            for record in partial.values():
+                layout = record["layout_raw"]
+                layout["vertices"].insert(1, list(layout["vertices"][1]))  # a repeated corner
+                layout["doors"].extend(
+                    [layout["doors"][0], layout["doors"][0], layout["doors"][2]]
+                )  # zero width
+    (tour_dir / "zind_data.json").write_text(json.dumps(data))
+    out = tmp_path / "out"
+    assert (
+        main(["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"])
+        == 0
+    )
+    report = json.loads((out / "report.json").read_text())
+    assert report["hypotheses"] > 0 and report["components"] == [3]

@@ -1,0 +1,120 @@
+"""Verifiers: the ONNX runner (with a tiny model built here) and the geometric verifier."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper
+
+from pipeline import bev as bev_lib
+from pipeline import conventions as cv
+from pipeline.bev import PanoBEV
+from pipeline.data import TourError
+from pipeline.hypotheses import Hypotheses
+from pipeline.verify import OnnxVerifier, file_sha256, verifier_inputs
+
+SIZE = 32
+RESOLUTION = 0.25
+
+
+def _agreement_model(path, size=SIZE):
+    """p(match) = sigmoid(40 * (0.08 - mean |floor_a - floor_b|)): high when the views agree."""
+    inputs = helper.make_tensor_value_info("bev", TensorProto.FLOAT, ["n", 6, size, size])
+    output = helper.make_tensor_value_info("p", TensorProto.FLOAT, ["n"])
+    constants = [
+        helper.make_tensor("s0", TensorProto.INT64, [1], [0]),
+        helper.make_tensor("s3", TensorProto.INT64, [1], [3]),
+        helper.make_tensor("s6", TensorProto.INT64, [1], [6]),
+        helper.make_tensor("axis", TensorProto.INT64, [1], [1]),
+        helper.make_tensor("tau", TensorProto.FLOAT, [], [0.08]),
+        helper.make_tensor("gain", TensorProto.FLOAT, [], [40.0]),
+    ]
+    nodes = [
+        helper.make_node("Slice", ["bev", "s0", "s3", "axis"], ["a"]),
+        helper.make_node("Slice", ["bev", "s3", "s6", "axis"], ["b"]),
+        helper.make_node("Sub", ["a", "b"], ["d"]),
+        helper.make_node("Abs", ["d"], ["ad"]),
+        helper.make_node("ReduceMean", ["ad"], ["m"], axes=[1, 2, 3], keepdims=0),
+        helper.make_node("Sub", ["tau", "m"], ["margin"]),
+        helper.make_node("Mul", ["gain", "margin"], ["logit"]),
+        helper.make_node("Sigmoid", ["logit"], ["p"]),
+    ]
+    graph = helper.make_graph(nodes, "agreement", [inputs], [output], initializer=constants)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+
+
+def _write_card(model_path, size=SIZE, sha=None):
+    card = {
+        "sha256": sha or file_sha256(model_path),
+        "input": {
+            "name": "bev",
+            "size": size,
+            "resolution_m": RESOLUTION,
+            "channels": ["floor_a", "floor_b"],
+        },
+        "threshold": 0.5,
+    }
+    model_path.with_suffix(".json").write_text(json.dumps(card))
+
+
+def _scene_bevs():
+    """Pano a's floor is a random texture; pano b's is the same floor seen from b."""
+    rng = np.random.default_rng(0)
+    texture = cv2.resize(
+        rng.integers(0, 255, (25, 25, 3), dtype=np.uint8), (500, 500), interpolation=cv2.INTER_CUBIC
+    )
+    mask = np.full((500, 500), 255, np.uint8)
+    aTb = cv.pose(0.8, -0.5, np.deg2rad(40))
+    floor_b = bev_lib.warp_to(texture, cv.inverse(aTb), 0.02, 500, 0.02)
+    bevs = {
+        "a": PanoBEV(texture, mask, texture, mask),
+        "b": PanoBEV(floor_b, mask, floor_b, mask),
+    }
+    wrong = cv.compose(aTb, cv.pose(1.0, 0.6, np.deg2rad(30)))
+    n = 2
+    hypotheses = Hypotheses(
+        ["a", "b"], np.zeros(n, int), np.ones(n, int), np.array(["door", "door"]), np.zeros(n, int),
+        np.zeros(n, int), np.zeros(n, int), np.array([aTb, wrong]), np.zeros(n), np.ones(n),
+    )  # fmt: skip
+    return bevs, hypotheses
+
+
+def test_onnx_runner_scores_the_right_alignment_high(tmp_path):
+    model = tmp_path / "verifier.onnx"
+    _agreement_model(model)
+    _write_card(model)
+    bevs, hypotheses = _scene_bevs()
+    scores = OnnxVerifier(model, batch_size=1).score(hypotheses, None, bevs)
+    assert scores[0] > 0.8 and scores[1] < 0.1, scores
+
+
+def test_verifier_inputs_are_the_aligned_views(tmp_path):
+    bevs, hypotheses = _scene_bevs()
+    inputs = verifier_inputs(hypotheses, bevs, SIZE, RESOLUTION, ["floor_a", "floor_b"])
+    assert inputs.shape == (2, 6, SIZE, SIZE) and inputs.dtype == np.float32
+    # Under the right pose b's warped floor equals a's away from the border.
+    inner = slice(4, SIZE - 8)
+    right = np.abs(inputs[0, :3, inner, inner] - inputs[0, 3:, inner, inner]).mean()
+    wrong = np.abs(inputs[1, :3, inner, inner] - inputs[1, 3:, inner, inner]).mean()
+    assert right < 0.03 < wrong
+
+
+def test_model_card_mismatches_are_refused(tmp_path):
+    model = tmp_path / "verifier.onnx"
+    _agreement_model(model)
+    _write_card(model, sha="0" * 64)
+    with pytest.raises(TourError, match="sha256"):
+        OnnxVerifier(model)
+    _write_card(model, size=64)
+    with pytest.raises(TourError, match="does not match its card"):
+        OnnxVerifier(model)
+    model.with_suffix(".json").unlink()
+    with pytest.raises(TourError, match="model card missing"):
+        OnnxVerifier(model)
