@@ -1,0 +1,105 @@
+"""``panoplan synth``: generate a synthetic tour (procedural home, panoramas, exact ground truth)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pipeline.synth.generate import MAX_ROOMS, SynthOptions, generate_tour
+
+
+def _range(text: str) -> tuple[int, int]:
+    try:
+        lo, _, hi = text.partition("-")
+        return int(lo), int(hi or lo)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not MIN-MAX, e.g. 1-3") from None
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not WIDTHxHEIGHT, e.g. 1024x512") from None
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "synth",
+        help="generate a synthetic tour: procedural home, 360 panoramas, exact ground truth",
+        description=(
+            "Write TOUR_DIR with panos/*.jpg, a ZInD-format zind_data.json and HorizonNet-format "
+            "horizon_net/<stem>.json, deterministically from the seed."
+        ),
+    )
+    parser.add_argument("--seed", type=int, required=True, help="same seed and options, same bytes")
+    parser.add_argument("--out", type=Path, required=True, metavar="TOUR_DIR")
+    parser.add_argument(
+        "--rooms", type=int, default=6, help=f"rooms on the floor (1..{MAX_ROOMS}; default 6)"
+    )
+    parser.add_argument(
+        "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"
+    )
+    parser.add_argument(
+        "--size", type=_size, default=(1024, 512), metavar="WxH", help="default 1024x512"
+    )
+    parser.add_argument("--furnished", action="store_true", help="add furniture-like boxes")
+    parser.add_argument(
+        "--layout-noise",
+        type=float,
+        nargs="?",
+        const=1.0,
+        default=0.0,
+        metavar="LEVEL",
+        help="write horizon_net/ with realistic prediction errors; 1 (the default LEVEL) is "
+        "calibrated to real HorizonNet predictions, 0 is exact",
+    )
+    parser.add_argument(
+        "--jpeg-quality", type=int, default=None, help="default: drawn per pano, 82-95"
+    )
+    parser.add_argument("--preview", action="store_true", help="also write TOUR_DIR/preview.png")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    options = SynthOptions(
+        seed=args.seed,
+        rooms=args.rooms,
+        panos_per_room=args.panos_per_room,
+        width=args.size[0],
+        height=args.size[1],
+        furnished=args.furnished,
+        layout_noise=args.layout_noise,
+        preview=args.preview,
+        jpeg_quality=args.jpeg_quality,
+    )
+    try:
+        result = generate_tour(args.out, options)
+    except (ValueError, RuntimeError) as error:
+        print(f"panoplan synth: {error}", file=sys.stderr)
+        return 2
+    n = len(result.truths)
+    mean = sum(result.render_seconds) / max(n, 1)
+    print(
+        f"{args.out}: {len(result.home.rooms)} rooms, {n} panos, "
+        f"{len(result.home.wdos)} doors/windows/openings; "
+        f"{mean:.2f} s per pano, {result.total_seconds:.1f} s in all"
+    )
+    if options.preview:
+        print(f"contact sheet: {args.out / 'preview.png'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m pipeline.synth.cli``) until the lead wires it in."""
+    parser = argparse.ArgumentParser(prog="panoplan")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

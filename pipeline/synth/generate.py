@@ -1,0 +1,120 @@
+"""``generate_tour``: a home, its panoramas and its ground truth, written as a tour directory."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.synth import noise, render, writer
+from pipeline.synth.home import GenOptions, Home, generate_home
+from pipeline.synth.scene import build_scene
+
+MAX_ROOMS = 60
+
+
+@dataclass
+class SynthOptions:
+    seed: int = 0
+    rooms: int = 6
+    panos_per_room: tuple[int, int] = (1, 3)
+    width: int = 1024
+    height: int = 512
+    furnished: bool = False
+    layout_noise: float = 0.0  # 0: exact HorizonNet files; 1: calibrated to real predictions
+    preview: bool = False
+    jpeg_quality: int | None = None  # None: drawn per pano
+
+    def check(self) -> None:
+        if not 1 <= self.rooms <= MAX_ROOMS:
+            raise ValueError(f"rooms: {self.rooms} is outside 1..{MAX_ROOMS}")
+        lo, hi = self.panos_per_room
+        if not 1 <= lo <= hi <= 12:
+            raise ValueError(f"panos per room: {lo}-{hi} must satisfy 1 <= MIN <= MAX <= 12")
+        if self.width != 2 * self.height or self.width < 256:
+            raise ValueError(f"size: {self.width}x{self.height} must be W x W/2 with W >= 256")
+        if self.layout_noise < 0:
+            raise ValueError("layout noise: the level must be >= 0")
+
+
+@dataclass
+class SynthResult:
+    home: Home
+    truths: list[writer.PanoTruth]
+    out_dir: Path
+    render_seconds: list[float] = field(default_factory=list)
+    total_seconds: float = 0.0
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write atomically: an interrupted run never leaves half a file behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def scale_meters_per_coordinate(seed: int) -> float:
+    """ZInD's floor unit: an arbitrary per-floor scale (real tours have 2-5 m per unit)."""
+    return float(np.random.default_rng([seed, 3]).uniform(2.5, 4.5))
+
+
+def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
+    options.check()
+    cv2.setNumThreads(1)
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    home = generate_home(
+        options.seed,
+        GenOptions(options.rooms, options.panos_per_room, options.furnished),
+    )
+    truths = writer.pano_truths(home)
+    result = SynthResult(home, truths, out_dir)
+
+    style = render.make_style(home)
+    scene = build_scene(home, style.baseboard_m, style.leaf_colour)
+    render_options = render.RenderOptions(options.width, options.height, options.jpeg_quality)
+    images = []
+    for k, truth in enumerate(truths):
+        t0 = time.perf_counter()
+        rendered = render.render_pano(home, scene, style, k, render_options)
+        quality = options.jpeg_quality or int(
+            np.random.default_rng([home.seed, 2000 + k]).integers(82, 96)
+        )
+        _write(out_dir / "panos" / f"{truth.stem}.jpg", render.encode_jpeg(rendered.image, quality))
+        result.render_seconds.append(time.perf_counter() - t0)
+        if options.preview:
+            images.append(rendered.image)
+
+    document = writer.zind_data(home, truths, scale_meters_per_coordinate(options.seed))
+    _write(out_dir / "zind_data.json", writer.dumps(document).encode())
+    predictions = []
+    for k, truth in enumerate(truths):
+        if options.layout_noise > 0:
+            rng = np.random.default_rng([home.seed, 3000 + k])
+            prediction = noise.noisy_prediction(truth, home, options.layout_noise, rng)
+        else:
+            prediction = writer.exact_prediction(truth)
+        predictions.append(prediction)
+        text = writer.dumps(writer.horizon_net_json(prediction))
+        _write(out_dir / "horizon_net" / f"{truth.stem}.json", text.encode())
+
+    if options.preview:
+        from pipeline.synth.preview import contact_sheet
+
+        sheet = contact_sheet(images, truths, predictions if options.layout_noise > 0 else None)
+        ok, png = cv2.imencode(".png", sheet)
+        if ok:
+            _write(out_dir / "preview.png", png.tobytes())
+    result.total_seconds = time.perf_counter() - start
+    return result

@@ -1,0 +1,156 @@
+"""Writers of a synthetic tour's ground truth: ZInD's ``zind_data.json`` and HorizonNet's JSON.
+
+Frame conversions are those of ``pipeline.conventions`` (``pano_to_zind_local``,
+``world_to_zind_pose``); ZInD's local unit is the camera height.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.synth import project
+from pipeline.synth.home import Home
+
+HN_WIDTH, HN_HEIGHT = 1024, 512
+ZIND_WDO_KEYS = {"door": "doors", "window": "windows", "opening": "openings"}
+
+
+@dataclass
+class PanoWdo:
+    kind: str
+    start: np.ndarray  # pano frame, meters
+    end: np.ndarray
+    bottom_m: float
+    top_m: float
+
+
+@dataclass
+class PanoTruth:
+    """One pano's exact ground truth in its own frame (meters)."""
+
+    stem: str
+    room: int
+    wTi: np.ndarray
+    polygon: np.ndarray  # (N, 2) room polygon, counter-clockwise
+    wdos: list[PanoWdo]
+    camera_height_m: float
+    ceiling_m: float
+    label: str
+
+
+def pano_truths(home: Home) -> list[PanoTruth]:
+    out = []
+    for spec in home.panos:
+        iTw = cv.inverse(spec.wTi)
+        room = home.rooms[spec.room]
+        wdos = []
+        for w, face in home.room_wdos(spec.room):
+            a, b = cv.transform_points(iTw, face)
+            wdos.append(PanoWdo(w.kind, a, b, w.bottom_m, w.top_m))
+        out.append(
+            PanoTruth(
+                spec.stem,
+                spec.room,
+                spec.wTi,
+                cv.transform_points(iTw, room.polygon),
+                wdos,
+                home.camera_height_m,
+                room.ceiling_m,
+                room.label,
+            )
+        )
+    return out
+
+
+def _zind_layout(truth: PanoTruth) -> dict:
+    h = truth.camera_height_m
+    # ZInD lists vertices counter-clockwise in its own (mirrored) frame: reverse ours.
+    vertices = cv.pano_to_zind_local(truth.polygon[::-1], h)
+    layout: dict = {"vertices": vertices.tolist(), "doors": [], "windows": [], "openings": []}
+    for w in truth.wdos:
+        ends = cv.pano_to_zind_local(np.array([w.start, w.end]), h)
+        heights = [w.bottom_m / h - 1.0, w.top_m / h - 1.0]  # relative to the camera, floor = -1
+        layout[ZIND_WDO_KEYS[w.kind]] += [ends[0].tolist(), ends[1].tolist(), heights]
+    return layout
+
+
+def zind_data(home: Home, truths: list[PanoTruth], scale_meters_per_coordinate: float) -> dict:
+    """The ``zind_data.json`` document of a home."""
+    s = scale_meters_per_coordinate
+    merger: dict = {}
+    primary_done: set[int] = set()
+    for truth in truths:
+        group = home.groups[truth.room] if home.groups else truth.room
+        complete = f"complete_room_{group + 1:02d}"
+        partial = f"partial_room_{truth.room + 1:02d}"
+        transform = cv.world_to_zind_pose(truth.wTi, s)
+        transform["scale"] = truth.camera_height_m / s
+        layout = _zind_layout(truth)
+        record = {
+            "is_inside": True,
+            "floor_plan_transformation": transform,
+            "is_primary": truth.room not in primary_done,
+            "is_ceiling_flat": True,
+            "label": truth.label,
+            "camera_height": 1.0,
+            "ceiling_height": truth.ceiling_m / truth.camera_height_m,
+            "floor_number": 1,
+            "image_path": f"panos/{truth.stem}.jpg",
+            "layout_raw": layout,
+            "layout_visible": layout,
+            "layout_complete": {**layout, "internal": []},
+        }
+        primary_done.add(truth.room)
+        pano_key = truth.stem.rsplit("_", 2)[-2] + "_" + truth.stem.rsplit("_", 1)[-1]
+        floor = merger.setdefault("floor_01", {})
+        floor.setdefault(complete, {}).setdefault(partial, {})[pano_key] = record
+    return {"scale_meters_per_coordinate": {"floor_01": s}, "merger": merger}
+
+
+@dataclass
+class Prediction:
+    """A HorizonNet-format prediction (what the writer serialises)."""
+
+    rows: np.ndarray  # (1024,) floor boundary, pixel rows of a 512-high image
+    uncertainty: np.ndarray  # (1024,) pixels
+    corners: list[list[float]]
+    features: dict[str, list[list[float]]]
+
+
+def exact_prediction(truth: PanoTruth) -> Prediction:
+    """The ground truth projected, in the HorizonNet format (no layout noise)."""
+    h = truth.camera_height_m
+    rows = project.boundary_rows(truth.polygon, h, HN_WIDTH, HN_HEIGHT)
+    features: dict[str, list[list[float]]] = {"window": [], "door": [], "opening": []}
+    for w in truth.wdos:
+        if project.visible(truth.polygon, 0.5 * (w.start + w.end))[0]:
+            features[w.kind].append(list(project.wdo_extent(w.start, w.end)))
+    return Prediction(rows, np.full(HN_WIDTH, 1.0), project.corners_uv(truth.polygon, h), features)
+
+
+def horizon_net_json(prediction: Prediction) -> dict:
+    return {
+        "predictions": {
+            "image_width": HN_WIDTH,
+            "image_height": HN_HEIGHT,
+            "room_shape": {
+                "corners_in_uv": prediction.corners,
+                "raw_predictions": {
+                    "floor_boundary": [round(float(r), 4) for r in prediction.rows],
+                    "floor_boundary_uncertainty": [
+                        round(float(x), 4) for x in prediction.uncertainty
+                    ],
+                },
+            },
+            "wall_features": prediction.features,
+        }
+    }
+
+
+def dumps(document: dict) -> str:
+    """Deterministic JSON text (same document, same bytes)."""
+    return json.dumps(document, indent=1, sort_keys=False) + "\n"
