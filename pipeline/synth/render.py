@@ -518,7 +518,7 @@ def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool
     H, W, _ = radiance.shape
     img = radiance
     if photometric:
-        exposure = float(np.exp(rng.normal(0.05, 0.18)))
+        exposure = float(np.exp(rng.normal(-0.40, 0.18)))
         balance = np.array([rng.normal(1.0, 0.04), 1.0, rng.normal(1.0, 0.05)])
         u = (np.arange(W) + 0.5) / W
         v = (np.arange(H) + 0.5) / H

@@ -1,0 +1,262 @@
+"""Synthetic tours: the generated homes, renders and files are what they claim to be."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import LineString, Point, Polygon
+
+from pipeline import conventions as cv
+from pipeline.synth import project, render, writer
+from pipeline.synth.cli import main as synth_main
+from pipeline.synth.generate import SynthOptions, generate_tour
+from pipeline.synth.home import GenOptions, generate_home
+from pipeline.synth.scene import build_scene
+from pipeline.tour import load_tour
+
+SEEDS = range(12)
+
+
+@pytest.fixture(scope="module")
+def homes():
+    # a spread of sizes; generation alone is fast (no rendering)
+    return [
+        generate_home(seed, GenOptions(rooms=3 + (seed * 5) % 18, furnished=seed % 3 == 0))
+        for seed in SEEDS
+    ]
+
+
+@pytest.fixture(scope="module")
+def small_tour(tmp_path_factory) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("tour")
+    result = generate_tour(out, SynthOptions(seed=5, rooms=5, width=512, height=256))
+    return out, result
+
+
+def _cyclic_equal(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    if a.shape != b.shape:
+        return False
+    return any(np.max(np.abs(np.roll(a, k, axis=0) - b)) < tol for k in range(len(a)))
+
+
+def test_room_count_and_labels(homes):
+    for seed, home in zip(SEEDS, homes, strict=True):
+        assert len(home.rooms) == 3 + (seed * 5) % 18
+        assert sum(r.label == "living room" for r in home.rooms) == 1
+        for room in home.rooms:
+            shape = room.shape
+            assert shape.is_valid and shape.area > 1.5
+            assert 2.4 <= room.ceiling_m <= 3.0
+        assert 1.2 <= home.camera_height_m <= 1.7
+        assert 0.1 <= home.wall_thickness_m <= 0.2
+
+
+def test_some_homes_are_not_manhattan():
+    angled = 0
+    for seed in range(30):
+        home = generate_home(seed, GenOptions(rooms=8))
+        for room in home.rooms:
+            edges = np.roll(room.polygon, -1, axis=0) - room.polygon
+            angles = np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2)
+            if np.any((angles > 0.01) & (angles < np.pi / 2 - 0.01)):
+                angled += 1
+                break
+    assert 3 <= angled <= 20  # "about a fifth" of homes, loosely
+
+
+def test_panos_inside_rooms(homes):
+    for home in homes:
+        for spec in home.panos:
+            shape = home.rooms[spec.room].shape
+            p = Point(*spec.wTi[:2])
+            assert shape.contains(p)
+            assert shape.exterior.distance(p) >= 0.4 - 1e-9
+            for box in home.boxes:
+                assert not Polygon(box.corners).contains(p)
+        rooms_with_panos = {spec.room for spec in home.panos}
+        assert rooms_with_panos == set(range(len(home.rooms)))
+
+
+def test_every_room_reachable(homes):
+    for home in homes:
+        reached, frontier = {0}, [0]
+        while frontier:
+            room = frontier.pop()
+            for w in home.wdos:
+                if room in w.rooms and len(w.rooms) == 2 and w.kind in ("door", "opening"):
+                    other = w.rooms[1] if w.rooms[0] == room else w.rooms[0]
+                    if other not in reached:
+                        reached.add(other)
+                        frontier.append(other)
+        assert reached == set(range(len(home.rooms)))
+
+
+def test_wdos_lie_on_walls(homes):
+    for home in homes:
+        for w in home.wdos:
+            for room, face in w.faces.items():
+                ring = home.rooms[room].polygon
+                boundary = LineString(np.vstack([ring, ring[:1]]))
+                assert all(boundary.distance(Point(*p)) < 1e-7 for p in face)
+                # both ends on one wall: the segment's midpoint is on the boundary too
+                assert boundary.distance(Point(*face.mean(axis=0))) < 1e-7
+            width = float(np.linalg.norm(face[1] - face[0]))
+            if w.kind == "door":
+                assert 0.7 - 1e-9 <= width <= 1.0 + 1e-9
+                assert w.bottom_m == 0.0 and 2.0 <= w.top_m <= 2.1
+            elif w.kind == "opening":
+                assert 1.2 - 1e-9 <= width <= 4.0 + 1e-9
+            else:
+                assert w.exterior and 0.5 - 1e-9 <= width <= 2.5 + 1e-9
+                assert 0.3 - 1e-9 <= w.bottom_m < w.top_m
+            if len(w.rooms) == 2:  # a passage: the two faces are one wall thickness apart
+                a, b = (w.faces[r] for r in w.rooms)
+                gap = np.linalg.norm(a - b, axis=1)
+                assert np.allclose(gap, home.wall_thickness_m, atol=1e-6)
+
+
+def test_loader_returns_exact_ground_truth(small_tour):
+    out, result = small_tour
+    tour = load_tour(out, layouts="gt")
+    assert sorted(tour.pano_ids) == sorted(t.stem for t in result.truths)
+    assert tour.camera_height_m == pytest.approx(result.home.camera_height_m, abs=1e-9)
+    assert not tour.warnings
+    for truth in result.truths:
+        layout = tour.layouts[truth.stem]
+        # ZInD lists vertices in the opposite order (its frame is mirrored)
+        assert _cyclic_equal(layout.polygon, truth.polygon[::-1], 1e-6)
+        assert layout.ceiling_height_m == pytest.approx(truth.ceiling_m, abs=1e-6)
+        got = sorted((w.kind, *np.round(np.sort(np.r_[w.start, w.end]), 6)) for w in layout.wdos)
+        want = sorted((w.kind, *np.round(np.sort(np.r_[w.start, w.end]), 6)) for w in truth.wdos)
+        assert got == want
+        for w in layout.wdos:
+            match = min(truth.wdos, key=lambda t: np.linalg.norm(t.start + t.end - w.start - w.end))
+            assert w.bottom_m == pytest.approx(match.bottom_m, abs=1e-6)
+            assert w.top_m == pytest.approx(match.top_m, abs=1e-6)
+        wTi = tour.ground_truth.wTi[truth.stem]
+        assert np.allclose(wTi[:2], truth.wTi[:2], atol=1e-6)
+        assert abs(float(cv.wrap_angle(wTi[2] - truth.wTi[2]))) < 1e-9
+        world = tour.ground_truth.complete_rooms[truth.stem]
+        room = result.home.rooms[truth.room].polygon
+        assert _cyclic_equal(world, room[::-1], 1e-6)
+
+
+def test_horizon_net_files_are_the_projected_truth(small_tour):
+    out, result = small_tour
+    tour = load_tour(out, layouts="horizon_net")
+    for truth in result.truths:
+        layout = tour.layouts[truth.stem]
+        assert layout.polygon.shape == (1024, 2)
+        # one boundary point per column, at the true wall distance (what the camera sees)
+        theta = np.arctan2(layout.polygon[:, 1], layout.polygon[:, 0])
+        expected = project.ray_distances(truth.polygon, theta)
+        got = np.hypot(layout.polygon[:, 0], layout.polygon[:, 1])
+        assert np.max(np.abs(got / expected - 1)) < 1e-3
+        visible = [
+            w for w in truth.wdos if project.visible(truth.polygon, (w.start + w.end) / 2)[0]
+        ]
+        assert sorted(w.kind for w in layout.wdos) == sorted(w.kind for w in visible)
+        for w in layout.wdos:  # ends land on the true ones (within the per-column sampling)
+            best = min(
+                min(
+                    np.linalg.norm(t.start - w.start) + np.linalg.norm(t.end - w.end),
+                    np.linalg.norm(t.start - w.end) + np.linalg.norm(t.end - w.start),
+                )
+                for t in visible
+            )
+            assert best < 0.05
+
+
+def test_rendered_boundary_agrees_with_ground_truth():
+    """The floor-wall boundary seen in the render (label image) vs the GT polygon projected."""
+    errors = []
+    for seed in (0, 1, 2):
+        home = generate_home(seed, GenOptions(rooms=6))
+        style = render.make_style(home)
+        scene = build_scene(home, style.baseboard_m, style.leaf_colour)
+        truths = writer.pano_truths(home)
+        for k in (0, len(home.panos) - 1):
+            hits = render.trace(
+                scene, home.panos[k].wTi, home.camera_height_m, home.panos[k].room, 1024, 512
+            )
+            own_floor = (hits.kind == render.FLOOR) & (hits.index == home.panos[k].room)
+            # per column: the first row, from the bottom up, that is not the room's own floor
+            not_floor = ~own_floor[::-1]
+            first = np.argmax(not_floor, axis=0)
+            detected = 512 - first - 0.5  # the boundary between pixel rows (centre coordinates)
+            expected = project.boundary_rows(truths[k].polygon, home.camera_height_m, 1024, 512)
+            errors.append(np.abs(detected - expected))
+    errors = np.concatenate(errors)
+    assert np.median(errors) <= 2.0
+    assert np.percentile(errors, 90) <= 3.0  # occluders (door leaves) are the only misses
+    assert np.median(errors) <= 0.75  # in fact sub-pixel
+
+
+def test_render_is_a_plausible_photo():
+    home = generate_home(3, GenOptions(rooms=4))
+    style = render.make_style(home)
+    scene = build_scene(home, style.baseboard_m, style.leaf_colour)
+    out = render.render_pano(home, scene, style, 0, render.RenderOptions(512, 256))
+    image = out.image
+    assert image.shape == (256, 512, 3) and image.dtype == np.uint8
+    assert (out.hits.kind >= 0).all()  # every ray ends somewhere
+    assert 60 < image.mean() < 220 and image.std() > 15
+    # the floor half is textured, not flat
+    assert image[200:230].std() > 3
+
+
+def test_same_seed_same_bytes(tmp_path):
+    def digest(root: Path) -> dict[str, str]:
+        return {
+            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
+
+    options = dict(seed=11, rooms=3, width=512, height=256, layout_noise=1.0)
+    generate_tour(tmp_path / "a", SynthOptions(**options))
+    generate_tour(tmp_path / "b", SynthOptions(**options))
+    generate_tour(tmp_path / "c", SynthOptions(**{**options, "seed": 12}))
+    a, b, c = digest(tmp_path / "a"), digest(tmp_path / "b"), digest(tmp_path / "c")
+    assert a == b
+    assert a["zind_data.json"] != c["zind_data.json"]
+
+
+def test_layout_noise_perturbs_but_loads(tmp_path):
+    generate_tour(tmp_path, SynthOptions(seed=4, rooms=6, width=512, height=256, layout_noise=1.0))
+    gt = load_tour(tmp_path, layouts="gt")
+    noisy = load_tour(tmp_path, layouts="horizon_net")
+    ious = []
+    for pano_id, layout in noisy.layouts.items():
+        a, b = Polygon(layout.polygon).buffer(0), Polygon(gt.layouts[pano_id].polygon)
+        ious.append(a.intersection(b).area / a.union(b).area)
+    assert 0.5 < np.mean(ious) < 0.97  # visibly wrong on average, not garbage
+    assert np.max(ious) > 0.85
+
+
+def test_cli_writes_tour_and_preview(tmp_path, capsys):
+    out = tmp_path / "t"
+    code = synth_main(
+        [
+            "synth",
+            "--seed",
+            "2",
+            "--rooms",
+            "3",
+            "--size",
+            "512x256",
+            "--out",
+            str(out),
+            "--preview",
+        ]
+    )
+    assert code == 0
+    assert (out / "preview.png").stat().st_size > 10_000
+    assert len(list((out / "panos").glob("*.jpg"))) == len(
+        list((out / "horizon_net").glob("*.json"))
+    )
+    assert "3 rooms" in capsys.readouterr().out
+    assert synth_main(["synth", "--seed", "2", "--rooms", "0", "--out", str(out)]) == 2
