@@ -357,6 +357,40 @@ def tmp_path() -> Iterator[Path]:  # noqa: F811 - deliberately shadows pytest's 
     drop_dir(path)
 
 
+def synthesize(out: Path, seed: int = 5, rooms: int = 5, panos_per_room: str = "1-2") -> Path:
+    """A synthetic tour from ``panoplan synth`` (panos, zind_data.json, horizon_net/)."""
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipeline.cli",
+            "synth",
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+            "--rooms",
+            str(rooms),
+            "--panos-per-room",
+            panos_per_room,
+            "--layout-noise",
+            "0",
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def synth_tour() -> Iterator[Path]:
+    folder = private_dir("synth")
+    yield synthesize(folder / "tour")
+    drop_dir(folder)
+
+
 @pytest.fixture
 def tour(tmp_path: Path) -> Path:
     return make_tour(tmp_path / "tour")
@@ -427,4 +461,17 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
 
     report = client.get(f"{base}/report.json", headers=auth(key))
     assert report.status_code == 200 and isinstance(report.json(), dict)
+    if "stages" in report.json():
+        # A real reconstruction: the project's own contract validator, on the downloaded files.
+        from pipeline.contract import validate_outputs
+
+        folder = private_dir("download")
+        try:
+            (folder / "floorplan.geojson").write_bytes(geo.content)
+            (folder / "floorplan.png").write_bytes(png.content)
+            (folder / "alignments.json").write_text(json.dumps(alignments))
+            (folder / "report.json").write_bytes(report.content)
+            validate_outputs(folder, pano_ids)
+        finally:
+            drop_dir(folder)
     return {"geojson": collection, "alignments": alignments, "report": report.json()}

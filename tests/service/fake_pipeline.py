@@ -1,10 +1,11 @@
-"""A stand-in for ``pipeline.run`` with the same interface and controllable stage times.
+"""``pipeline.run`` for the service tests: the real stages, or timed stand-ins on request.
 
-The service tests use it where timing matters (killing a worker in the middle of
-verification, cancelling a running stage) and while the real stages are not in
-main yet. It reads the tour like the real one does (panos/ and the layout files),
-refuses bad input with ``TourError``, and writes the four result files in the
-output contract's format. Stage times come from a ``"fake"`` object in the
+A real tour (e.g. from ``panoplan synth``) runs the real ``pipeline.run`` stages.
+A tour whose zind_data.json holds a ``"fake"`` object runs stand-in stages with
+controllable times instead, for the tests where timing matters (killing a worker
+in the middle of verification, cancelling a running stage): they read panos/ and
+zind_data.json, refuse bad input with ``TourError``, and write the four result
+files in the output contract's format. Stage times come from a ``"fake"`` object in the
 tour's zind_data.json (``{"stage_s": 1, "bev": 5, "chunk_s": 2}``), else from
 ``PANOPLAN_FAKE_STAGE_S`` / ``PANOPLAN_FAKE_CHUNK_S``.
 """
@@ -13,15 +14,14 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import tempfile
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pipeline import run as real
 from pipeline.data import TourError
 from pipeline.options import ReconstructOptions
 
@@ -39,6 +39,14 @@ def _timing(tour_dir: Path) -> dict:
         return json.loads((tour_dir / "zind_data.json").read_text()).get("fake", {})
     except (OSError, ValueError, AttributeError):
         return {}
+
+
+def is_fake(tour_dir: Path | str) -> bool:
+    try:
+        data = json.loads((Path(tour_dir) / "zind_data.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "fake" in data
 
 
 def _stage_s(tour_dir: Path, stage: str) -> float:
@@ -60,39 +68,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-@dataclass(frozen=True)
-class Workspace:
-    out_dir: Path
-
-    @property
-    def work_dir(self) -> Path:
-        return self.out_dir / ".work"
-
-    def path(self, name: str) -> Path:
-        return self.work_dir / f"{name}.pkl"
-
-    def done(self, name: str) -> bool:
-        return self.path(name).is_file()
-
-    def save(self, name: str, value: Any) -> None:
-        atomic_write_bytes(self.path(name), pickle.dumps(value))
-
-    def load(self, name: str) -> Any:
-        return pickle.loads(self.path(name).read_bytes())
-
-    def first_unfinished(self) -> str | None:
-        return next((stage for stage in STAGES if not self.done(stage)), None)
-
-    def clear(self) -> None:
-        for path in self.work_dir.glob("*.pkl"):
-            path.unlink()
-
-
-@dataclass(frozen=True)
-class StageResult:
-    stage: str
-    seconds: float
-    count: int
+Workspace = real.Workspace
+StageResult = real.StageResult
 
 
 def _sleep(seconds: float, stage: str, progress: Progress) -> None:
@@ -130,6 +107,8 @@ def run_stage(
     options: ReconstructOptions,
     progress: Progress = _no_progress,
 ) -> StageResult:
+    if not is_fake(tour_dir):
+        return real.run_stage(stage, tour_dir, workspace, options, progress)
     start = time.perf_counter()
     progress(stage, 0.0)
     tour_dir = Path(tour_dir)
@@ -167,6 +146,8 @@ def verify_chunk(
     chunk: int,
     n_chunks: int,
 ) -> int:
+    if not is_fake(tour_dir):
+        return real.verify_chunk(tour_dir, workspace, options, chunk, n_chunks)
     hypotheses = workspace.load("hypotheses")
     lo = len(hypotheses) * chunk // n_chunks
     hi = len(hypotheses) * (chunk + 1) // n_chunks
@@ -177,6 +158,8 @@ def verify_chunk(
 
 
 def join_verify(workspace: Workspace, n_chunks: int, seconds: float | None = None) -> StageResult:
+    if not isinstance(workspace.load("layout"), list):  # a real tour's layout stage output
+        return real.join_verify(workspace, n_chunks, seconds)
     names = [f"verify.chunk-{c:04d}-of-{n_chunks:04d}" for c in range(n_chunks)]
     missing = [n for n in names if not workspace.done(n)]
     if missing:
@@ -250,6 +233,8 @@ def reconstruct(
     progress: Progress = _no_progress,
     resume: bool = False,
 ) -> dict:
+    if not is_fake(tour_dir):
+        return real.reconstruct(tour_dir, out_dir, options, progress, resume)
     options = options or ReconstructOptions()
     workspace = Workspace(Path(out_dir))
     for stage in STAGES:

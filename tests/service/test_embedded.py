@@ -124,18 +124,18 @@ def test_serve_needs_no_server_and_says_it_runs_without_keys(embedded: Embedded)
     assert (embedded.data_dir / "broker" / "queue").is_dir()
 
 
-def test_one_shot_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+def test_one_shot_on_the_embedded_broker(embedded: Embedded, synth_tour: Path) -> None:
     embedded.wait_ready()
-    tour = make_tour(tmp_path / "tour", n=4)
+    tour = synth_tour
     answer = embedded.client.post("/v1/jobs", files=tour_files(tour), data={"options": "{}"})
     assert answer.status_code == 202, answer.text
     job = embedded.wait_state(answer.json()["id"], {})
     validate_results(embedded.client, job, tour, key="")
 
 
-def test_incremental_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+def test_incremental_on_the_embedded_broker(embedded: Embedded, synth_tour: Path) -> None:
     embedded.wait_ready()
-    tour = make_tour(tmp_path / "tour", n=3)
+    tour = synth_tour
     created = embedded.client.post(
         "/v1/jobs", json={"upload": "incremental", "options": {"seed": 2}}
     )

@@ -6,8 +6,10 @@ slow part); the crash tests (SIGKILL'd worker, Redis restart) get their own.
 
 from __future__ import annotations
 
+import hashlib
 import http.server
 import json
+import shutil
 import threading
 import time
 from collections.abc import Iterator
@@ -76,37 +78,45 @@ def wait_stage(service: Service, job_id: str, stage: str, timeout: float = 30) -
     raise TimeoutError(f"job {job_id} never ran {stage}")
 
 
-def test_one_shot_job_runs_to_the_end(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=5, stage_s=0.3)
-    job = submit(stack, tour, {"seed": 1})
-    progress = []
-    while job["state"] not in ("succeeded", "failed"):
-        time.sleep(0.1)
-        job = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
-        progress.append(job["progress"])
-    assert progress == sorted(progress), "overall progress never goes back"
-    assert any(0 < p < 1 for p in progress), "progress is reported during the job"
-    results = validate_results(stack.client, job, tour)
-    assert job["stages"]["verify"]["count"] == len(results["alignments"])
+def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
+    job = submit(stack, synth_tour, {"seed": 1, "layouts": "gt"})
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    results = validate_results(stack.client, job, synth_tour)
+    assert job["stages"]["verify"]["count"] == len(results["alignments"]) > 0
+    assert results["report"]["hypotheses"]
     assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)).status_code == 404
-    assert (
-        stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B)).status_code
-        == 404
-    )
+    answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B))
+    assert answer.status_code == 404
     metrics = stack.client.get("/metrics").text
     assert 'panoplan_stage_duration_seconds_count{stage="verify"}' in metrics
     assert "panoplan_workers_alive 1" in metrics
 
 
-def test_incremental_job_runs_to_the_end(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=4)
-    created = stack.client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth())
+def test_progress_is_reported_while_it_runs(stack: Service, tmp_path: Path) -> None:
+    tour = make_tour(tmp_path / "tour", n=5, stage_s=0.4)
+    job = submit(stack, tour)
+    progress, stages = [], set()
+    while job["state"] not in ("succeeded", "failed"):
+        time.sleep(0.1)
+        job = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+        progress.append(job["progress"])
+        stages.add(job["stage"])
+    assert job["state"] == "succeeded"
+    assert progress == sorted(progress), "overall progress never goes back"
+    assert len({p for p in progress if 0 < p < 1}) >= 5, progress
+    assert {"bev", "verify", "posegraph"} <= stages
+    assert all(s["seconds"] >= 0 for s in job["stages"].values())
+
+
+def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
+    options = {"layouts": "horizon_net"}
+    created = stack.client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": options}, headers=auth()
+    )
     assert created.status_code == 201
     base = f"/v1/jobs/{created.json()['id']}"
-    for path in sorted((tour / "panos").iterdir()):
+    for path in sorted((synth_tour / "panos").iterdir()):
         data = path.read_bytes()
-        import hashlib
-
         answer = stack.client.put(
             f"{base}/panos/{path.name}",
             content=data,
@@ -114,28 +124,28 @@ def test_incremental_job_runs_to_the_end(stack: Service, tmp_path: Path) -> None
         )
         assert answer.status_code == 201, answer.text
     # A retried PUT (flaky network) replaces, never duplicates.
-    first = sorted((tour / "panos").iterdir())[0]
-    assert (
-        stack.client.put(
-            f"{base}/panos/{first.name}", content=first.read_bytes(), headers=auth()
-        ).status_code
-        == 200
+    first = sorted((synth_tour / "panos").iterdir())[0]
+    again = stack.client.put(
+        f"{base}/panos/{first.name}", content=first.read_bytes(), headers=auth()
     )
-    layout = (tour / "zind_data.json").read_bytes()
-    assert (
-        stack.client.put(
-            f"{base}/layouts/zind_data.json", content=layout, headers=auth()
-        ).status_code
-        == 201
-    )
-    assert stack.client.get(f"{base}/panos", headers=auth()).json()["count"] == 4
+    assert again.status_code == 200
+    assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 422  # no layouts yet
+    for path in sorted((synth_tour / "horizon_net").iterdir()):
+        answer = stack.client.put(
+            f"{base}/layouts/{path.name}", content=path.read_bytes(), headers=auth()
+        )
+        assert answer.status_code == 201 and answer.json()["path"] == f"horizon_net/{path.name}"
+    count = len(list((synth_tour / "panos").iterdir()))
+    assert stack.client.get(f"{base}/panos", headers=auth()).json()["count"] == count
     assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 202
-    job = stack.wait_state(created.json()["id"], ("succeeded", "failed"), 60)
-    validate_results(stack.client, job, tour)
+    job = stack.wait_state(created.json()["id"], ("succeeded", "failed"), 90)
+    validate_results(stack.client, job, synth_tour)
+    assert job["options"] == options
 
 
-def test_bad_tour_fails_with_the_reason(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=2)
+def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_path: Path) -> None:
+    tour = tmp_path / "tour"
+    shutil.copytree(synth_tour, tour)
     (tour / "zind_data.json").write_text('{"not_merger": {}}')
     job = submit(stack, tour)
     job = stack.wait_state(job["id"], ("succeeded", "failed"), 30)
@@ -219,8 +229,8 @@ def test_webhook_is_retried_until_delivered(stack: Service, tmp_path: Path) -> N
         server.shutdown()
 
 
-def test_ten_concurrent_jobs_all_finish(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=3)
+def test_ten_concurrent_jobs_all_finish(stack: Service, synth_tour: Path) -> None:
+    tour = synth_tour
     ids = [submit(stack, tour)["id"] for _ in range(10)]
     jobs = [stack.wait_state(job_id, ("succeeded", "failed"), 120) for job_id in ids]
     assert [j["state"] for j in jobs] == ["succeeded"] * 10
