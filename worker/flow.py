@@ -194,7 +194,11 @@ def record_chunk(
             .select_from(VerifyChunk)
             .where(VerifyChunk.job_id == job_id, VerifyChunk.generation == generation)
         ).scalar_one()
-        job = session.execute(select(Job).where(Job.id == job_id).with_for_update()).scalar_one()
+        job = session.execute(
+            select(Job).where(Job.id == job_id).with_for_update()
+        ).scalar_one_or_none()
+        if job is None or job.generation != generation:
+            return done, False  # a task left over from before a cancel or restart
         progress = dict(job.stage_progress or {})
         progress["verify"] = round(done / n, 4)
         job.stage_progress = progress
@@ -274,6 +278,31 @@ def queue_depth(settings: Settings) -> int:
         client.close()
 
 
+def _give_up(settings: Settings, job_id: str) -> bool:
+    """Fail a job that keeps getting lost instead of re-dispatching it forever."""
+    notify = False
+    with session_scope(settings.resolved_database_url) as session:
+        job = get_job(session, job_id)
+        if job is None or job.state not in ACTIVE_STATES:
+            return True
+        if job.redispatches <= settings.max_redispatches:
+            return False
+        notify = finish_job(
+            settings,
+            session,
+            job,
+            "failed",
+            "stage_lost",
+            f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its worker died "
+            "or it ran past the hard time limit, PANOPLAN_STAGE_HARD_TIME_LIMIT_S); "
+            "restart the job once the cause is fixed",
+            job.stage,
+        )
+    if notify:
+        queue_webhook(settings, job_id)
+    return True
+
+
 def reconcile(settings: Settings) -> list[str]:
     """Re-dispatch the jobs whose message was lost (broker flushed) or whose worker died.
 
@@ -305,8 +334,11 @@ def reconcile(settings: Settings) -> list[str]:
                 .where(Job.id == job_id, Job.touched_at == touched)
                 .values(touched_at=utcnow(), redispatches=Job.redispatches + 1)
             ).rowcount
-        if won == 1:
-            log.warning("job %s stalled (%s); re-dispatching", job_id, phase)
-            dispatch(settings, job_id)
-            redone.append(job_id)
+        if won != 1:
+            continue
+        if _give_up(settings, job_id):
+            continue
+        log.warning("job %s stalled (%s); re-dispatching", job_id, phase)
+        dispatch(settings, job_id)
+        redone.append(job_id)
     return redone

@@ -78,6 +78,12 @@ class Settings(BaseSettings):
         gt=0,
         description="A job silent this long is re-dispatched (lost message, dead worker).",
     )
+    max_redispatches: int = Field(
+        5,
+        ge=1,
+        description="Re-dispatches of one job before it fails as lost (a stage that kills its "
+        "worker or hits the hard time limit every time).",
+    )
     reconcile_interval_s: float = Field(
         10.0, gt=0, description="How often workers look for stalls."
     )

@@ -646,6 +646,7 @@ def restart_job(
     job.webhook_attempts = 0
     job.phase = "enqueued"
     job.touched_at = utcnow()
+    job.redispatches = 0
     session.commit()
     flow.dispatch(settings, job.id)
     session.refresh(job)
