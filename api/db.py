@@ -98,6 +98,7 @@ class VerifyChunk(Base):
     n_chunks: Mapped[int] = mapped_column(Integer)
     count: Mapped[int] = mapped_column(Integer)
     seconds: Mapped[float] = mapped_column(Float)
+    started_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
     finished_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 

@@ -63,6 +63,9 @@ def job_view(job: Job, settings: Settings) -> dict[str, Any]:
             "seconds": timings.get(stage, {}).get("seconds"),
             "count": timings.get(stage, {}).get("count"),
         }
+        # e.g. verify's wall_seconds (first chunk start to join) and its number of chunks
+        extra = {k: v for k, v in timings.get(stage, {}).items() if k not in ("seconds", "count")}
+        stages[stage].update(extra)
     error = None
     if job.error_code:
         error = {"code": job.error_code, "message": job.error_message, "stage": job.error_stage}

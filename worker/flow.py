@@ -165,7 +165,14 @@ def fan_out_verify(settings: Settings, job_id: str, generation: int, n_hypothese
 
 
 def record_chunk(
-    settings: Settings, job_id: str, generation: int, chunk: int, n: int, count: int, seconds: float
+    settings: Settings,
+    job_id: str,
+    generation: int,
+    chunk: int,
+    n: int,
+    count: int,
+    seconds: float,
+    started_at: dt.datetime | None = None,
 ) -> tuple[int, bool]:
     """Count a finished chunk once; returns (chunks done, whether this task must join).
 
@@ -186,6 +193,7 @@ def record_chunk(
                     n_chunks=n,
                     count=count,
                     seconds=seconds,
+                    started_at=started_at or utcnow(),
                 )
             )
     with session_scope(url) as session:
@@ -217,15 +225,18 @@ def record_chunk(
         return done, claimed == 1
 
 
-def chunk_seconds(settings: Settings, job_id: str, generation: int) -> float:
+def chunk_seconds(settings: Settings, job_id: str, generation: int) -> tuple[float, float]:
+    """(seconds summed over the chunks, wall seconds from the first start to the last end)."""
     with session_scope(settings.resolved_database_url) as session:
-        return float(
-            session.execute(
-                select(func.coalesce(func.sum(VerifyChunk.seconds), 0.0)).where(
-                    VerifyChunk.job_id == job_id, VerifyChunk.generation == generation
-                )
-            ).scalar_one()
-        )
+        total, first, last = session.execute(
+            select(
+                func.coalesce(func.sum(VerifyChunk.seconds), 0.0),
+                func.min(VerifyChunk.started_at),
+                func.max(VerifyChunk.finished_at),
+            ).where(VerifyChunk.job_id == job_id, VerifyChunk.generation == generation)
+        ).one()
+    wall = (last - first).total_seconds() if first and last else float(total)
+    return float(total), max(0.0, wall)
 
 
 def finish_job(

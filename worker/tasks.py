@@ -13,6 +13,7 @@ import logging
 import socket
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -152,13 +153,14 @@ class StepRun:
             job.progress = flow.overall_progress(values)
             job.touched_at = utcnow()
 
-    def stage_done(self, stage: str, seconds: float, count: int) -> None:
+    def stage_done(self, stage: str, seconds: float, count: int, **extra: float) -> None:
         with session_scope(self.url) as session:
             job = get_job(session, self.job_id)
             if job is None or job.generation != self.generation:
                 raise JobCancelled()
             timings = dict(job.timings or {})
             timings[stage] = {"seconds": round(seconds, 4), "count": int(count)}
+            timings[stage].update({k: round(v, 4) for k, v in extra.items()})
             job.timings = timings
             values = dict(job.stage_progress or {})
             values[stage] = 1.0
@@ -166,7 +168,8 @@ class StepRun:
             job.progress = flow.overall_progress(values)
             job.phase = "enqueued"
             job.touched_at = utcnow()
-            session.add(StageRun(job_id=self.job_id, stage=stage, seconds=seconds))
+            wall = extra.get("wall_seconds", seconds)
+            session.add(StageRun(job_id=self.job_id, stage=stage, seconds=wall))
 
     def fail(self, code: str, message: str) -> None:
         log.warning("job %s failed in %s: %s: %s", self.job_id, self.stage, code, message)
@@ -190,6 +193,34 @@ class StepRun:
             notify = flow.finish_job(self.settings, session, job, "succeeded")
         if notify:
             flow.queue_webhook(self.settings, self.job_id)
+
+
+# Stage outputs a worker process read last, by (path, mtime, size): consecutive verification
+# chunks of one job on one process then read the tour and its BEVs once, not once per chunk.
+_loaded: OrderedDict[tuple[str, int, int], object] = OrderedDict()
+_LOADED_MAX = 4
+
+
+def cached_workspace(pipeline, out_dir):  # noqa: ANN001, ANN201 - the pipeline's Workspace type
+    base = pipeline.Workspace
+
+    class CachedWorkspace(base):
+        def load(self, name: str):  # noqa: ANN201
+            if name not in ("layout", "bev", "hypotheses"):
+                return super().load(name)
+            path = self.path(name)
+            info = path.stat()
+            key = (str(path), info.st_mtime_ns, info.st_size)
+            if key in _loaded:
+                _loaded.move_to_end(key)
+                return _loaded[key]
+            value = super().load(name)
+            _loaded[key] = value
+            while len(_loaded) > _LOADED_MAX:
+                _loaded.popitem(last=False)
+            return value
+
+    return CachedWorkspace(out_dir)
 
 
 def _options(run: StepRun):  # noqa: ANN202
@@ -279,16 +310,17 @@ def verify_chunk_task(  # noqa: ANN001
     try:
         pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = pipeline.Workspace(paths.out)
+        workspace = cached_workspace(pipeline, paths.out)
         name = f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}"
         start = time.perf_counter()
+        started = utcnow()
         with run.watch():
             count = 0
             if not workspace.done(name) and not workspace.done("verify"):
                 count = pipeline.verify_chunk(paths.tour, workspace, _options(run), chunk, n_chunks)
         seconds = time.perf_counter() - start
         done, must_join = flow.record_chunk(
-            settings, job_id, generation, chunk, n_chunks, count, seconds
+            settings, job_id, generation, chunk, n_chunks, count, seconds, started
         )
         if must_join:
             _join(run, pipeline, workspace, n_chunks)
@@ -302,13 +334,13 @@ def verify_chunk_task(  # noqa: ANN001
 
 
 def _join(run: StepRun, pipeline, workspace, n_chunks: int) -> None:  # noqa: ANN001
+    seconds, wall = flow.chunk_seconds(run.settings, run.job_id, run.generation)
     if not workspace.done("verify"):
-        seconds = flow.chunk_seconds(run.settings, run.job_id, run.generation)
         result = pipeline.join_verify(workspace, n_chunks, seconds)
-        seconds, count = result.seconds, result.count
+        count = result.count
     else:
-        seconds, count = 0.0, _known_count(run, workspace, "verify")
-    run.stage_done("verify", seconds, count)
+        count = _known_count(run, workspace, "verify")
+    run.stage_done("verify", seconds, count, wall_seconds=wall, chunks=n_chunks)
     flow.dispatch(run.settings, run.job_id, run.generation)
 
 
