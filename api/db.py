@@ -152,7 +152,9 @@ def get_engine(url: str) -> Engine:
                 # (SQLITE_BUSY) when another process wrote in between; IMMEDIATE waits instead.
                 connection.exec_driver_sql("BEGIN IMMEDIATE")
         else:
-            engine = create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=10)
+            # No pre-ping (a round trip per checkout, a third of a poll's cost): a connection
+            # that died with a database restart is dropped at its first error instead.
+            engine = create_engine(url, pool_recycle=600, pool_size=8, max_overflow=16)
         _create_tables(engine)
         _engines[key] = engine
     return engine
@@ -170,8 +172,33 @@ def _create_tables(engine: Engine) -> None:
             time.sleep(0.2 * (attempt + 1))
 
 
+_makers: dict[tuple[int, str], sessionmaker[Session]] = {}
+
+
 def session_factory(url: str) -> sessionmaker[Session]:
-    return sessionmaker(get_engine(url), expire_on_commit=False)
+    key = (os.getpid(), url)
+    maker = _makers.get(key)
+    if maker is None:
+        maker = _makers[key] = sessionmaker(get_engine(url), expire_on_commit=False)
+    return maker
+
+
+_readers: dict[tuple[int, str], sessionmaker[Session]] = {}
+
+
+def read_session(url: str) -> Session:
+    """A session for reads only: no transaction to open and commit (two round trips fewer)."""
+    key = (os.getpid(), url)
+    maker = _readers.get(key)
+    if maker is None:
+        if url.startswith("sqlite"):
+            # Deferred (plain) transactions: a read must not take the write lock.
+            engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+            get_engine(url)  # the tables
+        else:
+            engine = get_engine(url).execution_options(isolation_level="AUTOCOMMIT")
+        maker = _readers[key] = sessionmaker(engine, expire_on_commit=False)
+    return maker()
 
 
 @contextmanager

@@ -78,4 +78,10 @@ celery_app = make_celery()
 
 @signals.celeryd_init.connect
 def _prepare(**_kwargs) -> None:
-    ensure_broker_dirs(get_settings())
+    settings = get_settings()
+    ensure_broker_dirs(settings)
+    # Import the pipeline (OpenCV, GTSAM, ONNX Runtime: about a second) once, before the pool
+    # forks, so no stage pays for it.
+    import importlib
+
+    importlib.import_module(settings.pipeline_module)

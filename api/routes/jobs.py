@@ -23,9 +23,18 @@ from starlette.datastructures import UploadFile
 from api import uploads
 from api.auth import Caller
 from api.core.config import Settings
-from api.db import ACTIVE_STATES, FINAL_STATES, JOB_STATES, Job, VerifyChunk, get_job, utcnow
-from api.deps import CallerDep, JobDep, SessionDep, SettingsDep
-from api.errors import ApiError, validation_details, validation_message
+from api.db import (
+    ACTIVE_STATES,
+    FINAL_STATES,
+    JOB_STATES,
+    Job,
+    VerifyChunk,
+    get_job,
+    read_session,
+    utcnow,
+)
+from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
+from api.errors import ApiError, not_found, validation_details, validation_message
 from api.schemas import IncrementalCreate, RestartBody, job_view
 from worker import flow
 
@@ -377,9 +386,26 @@ def _decode_cursor(cursor: str) -> tuple:
         raise ApiError(422, "invalid_cursor", "cursor: pass next_cursor unchanged") from None
 
 
-@router.get("/{job_id}", summary="A job's state, stage, progress, timings, errors and links")
-def get_job_route(job: JobDep, settings: SettingsDep) -> dict:
-    return job_view(job, settings)
+def _view_of(settings: Settings, caller: Caller, job_id: str) -> bytes:
+    with read_session(settings.resolved_database_url) as session:
+        job = get_job(session, job_id)
+        if job is None or (job.owner != caller.name and not caller.admin):
+            raise not_found()
+        return json.dumps(job_view(job, settings)).encode()
+
+
+@router.get(
+    "/{job_id}",
+    summary="A job's state, stage, progress, timings, errors and links",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}}}},
+)
+async def get_job_route(job_id: str, request: Request) -> Response:
+    # The hot path of polling clients: one thread hop for the database, JSON encoded once.
+    settings: Settings = request.app.state.settings
+    caller = current_caller(request)
+    body = await run_in_threadpool(_view_of, settings, caller, job_id)
+    return Response(body, media_type="application/json")
 
 
 def _require_state(job: Job, allowed: tuple[str, ...], action: str) -> None:

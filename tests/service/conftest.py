@@ -135,6 +135,9 @@ class Database:
             if key[1] == self.url:
                 engine.dispose()
                 del db._engines[key]
+                db._makers.pop(key, None)
+        for key in [k for k in db._readers if k[1] == self.url]:
+            db._readers.pop(key).kw["bind"].dispose()
         self._admin(f"DROP DATABASE IF EXISTS {self.name} WITH (FORCE)")
 
 
