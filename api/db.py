@@ -122,6 +122,7 @@ class WorkerBeat(Base):
     hostname: Mapped[str] = mapped_column(String(255), primary_key=True)
     seen_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
     pid: Mapped[int] = mapped_column(Integer)
+    processes: Mapped[int] = mapped_column(Integer, default=1)  # its pool's size
 
 
 _engines: dict[tuple[int, str], Engine] = {}

@@ -23,7 +23,7 @@ from types import ModuleType
 from sqlalchemy import func, select, update
 
 from api.core.config import Settings
-from api.db import ACTIVE_STATES, Job, VerifyChunk, get_job, session_scope, utcnow
+from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
 
 log = logging.getLogger("panoplan.worker")
 
@@ -67,8 +67,25 @@ def overall_progress(stage_progress: dict[str, float]) -> float:
     return round(min(1.0, max(0.0, total)), 4)
 
 
-def n_verify_chunks(settings: Settings, n_hypotheses: int) -> int:
-    return max(1, min(settings.verify_chunks, n_hypotheses // settings.verify_min_chunk))
+def n_verify_chunks(settings: Settings, n_hypotheses: int, processes: int | None = None) -> int:
+    """Chunks for one job: one per live worker process (bounded), never tiny ones."""
+    n = min(settings.verify_chunks, n_hypotheses // settings.verify_min_chunk)
+    if processes is not None:
+        n = min(n, max(1, processes) * settings.verify_chunks_per_process)
+    return max(1, n)
+
+
+def live_processes(settings: Settings) -> int:
+    """Worker pool processes with a recent heartbeat (the fan-out's width)."""
+    cutoff = utcnow() - dt.timedelta(seconds=settings.worker_timeout_s)
+    with session_scope(settings.resolved_database_url) as session:
+        return int(
+            session.execute(
+                select(func.coalesce(func.sum(WorkerBeat.processes), 0)).where(
+                    WorkerBeat.seen_at >= cutoff
+                )
+            ).scalar_one()
+        )
 
 
 def remove_job_files(settings: Settings, job_id: str) -> None:
@@ -159,7 +176,10 @@ def fan_out_verify(settings: Settings, job_id: str, generation: int, n_hypothese
         session.execute(
             update(Job)
             .where(Job.id == job_id, Job.generation == generation)
-            .values(verify_chunks=n_verify_chunks(settings, n_hypotheses), verify_joiner=None)
+            .values(
+                verify_chunks=n_verify_chunks(settings, n_hypotheses, live_processes(settings)),
+                verify_joiner=None,
+            )
         )
     dispatch(settings, job_id, generation)
 

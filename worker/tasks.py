@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import os
 import socket
 import threading
 import time
@@ -201,26 +202,32 @@ _loaded: OrderedDict[tuple[str, int, int], object] = OrderedDict()
 _LOADED_MAX = 4
 
 
+_cached_types: dict[type, type] = {}
+
+
 def cached_workspace(pipeline, out_dir):  # noqa: ANN001, ANN201 - the pipeline's Workspace type
     base = pipeline.Workspace
+    kind = _cached_types.get(base)
+    if kind is None:
 
-    class CachedWorkspace(base):
-        def load(self, name: str):  # noqa: ANN201
-            if name not in ("layout", "bev", "hypotheses"):
-                return super().load(name)
-            path = self.path(name)
-            info = path.stat()
-            key = (str(path), info.st_mtime_ns, info.st_size)
-            if key in _loaded:
-                _loaded.move_to_end(key)
-                return _loaded[key]
-            value = super().load(name)
-            _loaded[key] = value
-            while len(_loaded) > _LOADED_MAX:
-                _loaded.popitem(last=False)
-            return value
+        class CachedWorkspace(base):
+            def load(self, name: str):  # noqa: ANN201
+                if name not in ("layout", "bev", "hypotheses"):
+                    return super().load(name)
+                path = self.path(name)
+                info = path.stat()
+                key = (str(path), info.st_mtime_ns, info.st_size)
+                if key in _loaded:
+                    _loaded.move_to_end(key)
+                    return _loaded[key]
+                value = super().load(name)
+                _loaded[key] = value
+                while len(_loaded) > _LOADED_MAX:
+                    _loaded.popitem(last=False)
+                return value
 
-    return CachedWorkspace(out_dir)
+        kind = _cached_types[base] = CachedWorkspace
+    return kind(out_dir)
 
 
 def _options(run: StepRun):  # noqa: ANN202
@@ -261,7 +268,7 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
     try:
         pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = pipeline.Workspace(paths.out)
+        workspace = cached_workspace(pipeline, paths.out)
         with run.watch():
             if workspace.done(stage):
                 seconds, count = 0.0, None  # finished before a crash; keep its timing
@@ -402,16 +409,24 @@ def webhook_task(self, job_id: str) -> str:  # noqa: ANN001
 _beat_stop = threading.Event()
 
 
-def _beat_loop(settings: Settings, hostname: str) -> None:
+def _beat_loop(settings: Settings, hostname: str, processes: int) -> None:
     last_reconcile = 0.0
     while not _beat_stop.is_set():
         try:
             with session_scope(settings.resolved_database_url) as session:
                 beat = session.get(WorkerBeat, hostname)
                 if beat is None:
-                    session.add(WorkerBeat(hostname=hostname, seen_at=utcnow(), pid=0))
+                    session.add(
+                        WorkerBeat(
+                            hostname=hostname,
+                            seen_at=utcnow(),
+                            pid=os.getpid(),
+                            processes=processes,
+                        )
+                    )
                 else:
                     beat.seen_at = utcnow()
+                    beat.processes = processes
             if time.monotonic() - last_reconcile >= settings.reconcile_interval_s:
                 last_reconcile = time.monotonic()
                 flow.reconcile(settings)
@@ -424,8 +439,11 @@ def _beat_loop(settings: Settings, hostname: str) -> None:
 def _start_beat(sender=None, **_kwargs) -> None:  # noqa: ANN001
     settings = get_settings()
     hostname = getattr(sender, "hostname", None) or socket.gethostname()
+    controller = getattr(sender, "controller", None)
+    processes = int(getattr(controller, "concurrency", 1) or 1)
     _beat_stop.clear()
-    threading.Thread(target=_beat_loop, args=(settings, hostname), daemon=True).start()
+    thread = threading.Thread(target=_beat_loop, args=(settings, hostname, processes), daemon=True)
+    thread.start()
 
 
 @signals.worker_shutdown.connect

@@ -64,6 +64,9 @@ class Settings(BaseSettings):
     # Workers.
     verify_chunks: int = Field(8, ge=1, description="Most verification chunks per job.")
     verify_min_chunk: int = Field(32, ge=1, description="Fewest hypotheses per chunk.")
+    verify_chunks_per_process: int = Field(
+        1, ge=1, description="Chunks per live worker process (more only adds hand-overs)."
+    )
     stage_soft_time_limit_s: int = Field(3600, ge=1, description="Soft limit per stage task.")
     stage_hard_time_limit_s: int = Field(3900, ge=1, description="Hard limit per stage task.")
     visibility_timeout_s: int = Field(
@@ -74,7 +77,7 @@ class Settings(BaseSettings):
     task_retries: int = Field(3, ge=0, description="Retries of a stage after a transient error.")
     touch_interval_s: float = Field(2.0, gt=0, description="How often a running task says so.")
     stall_timeout_s: float = Field(
-        60.0,
+        120.0,
         gt=0,
         description="A job silent this long is re-dispatched (lost message, dead worker).",
     )

@@ -223,6 +223,7 @@ class Service:
             "PANOPLAN_WEBHOOK_BACKOFF_S": "0.2",
             "PANOPLAN_VERIFY_MIN_CHUNK": "4",
             "PANOPLAN_VERIFY_CHUNKS": "4",
+            "PANOPLAN_VERIFY_CHUNKS_PER_PROCESS": "4",
             **env,
         }
         if broker_url:

@@ -46,6 +46,7 @@ def serve_env(data_dir: Path, **extra: str) -> dict[str, str]:
         PANOPLAN_WORKER_TIMEOUT_S="5",
         PANOPLAN_VERIFY_MIN_CHUNK="4",
         PANOPLAN_VERIFY_CHUNKS="3",
+        PANOPLAN_VERIFY_CHUNKS_PER_PROCESS="3",
     )
     env.update(extra)
     return env

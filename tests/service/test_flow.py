@@ -102,3 +102,7 @@ def test_chunk_count_follows_the_hypotheses(settings: Settings) -> None:
     assert flow.n_verify_chunks(settings, 0) == 1
     assert flow.n_verify_chunks(settings, settings.verify_min_chunk * 3) == 3
     assert flow.n_verify_chunks(settings, 10**6) == settings.verify_chunks
+    # One chunk per live worker process: more would only add hand-overs.
+    assert flow.n_verify_chunks(settings, 10**6, processes=1) == 1
+    assert flow.n_verify_chunks(settings, 10**6, processes=2) == 2
+    assert flow.n_verify_chunks(settings, 10**6, processes=0) == 1
