@@ -147,7 +147,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tour", type=Path, help="tour directory (default: synthesize one)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "service.json")
-    parser.add_argument("--repeat", type=int, default=2, help="end-to-end runs per setting")
+    parser.add_argument("--repeat", type=int, default=3, help="end-to-end runs per setting")
     args = parser.parse_args()
     os.environ["OMP_NUM_THREADS"] = "1"
     folder = private_dir("bench")
@@ -186,23 +186,28 @@ def main() -> int:
         results["get_rate"] = get_rate(service, first_job["id"])
         print("get_rate", results["get_rate"], flush=True)
 
-        cli = [reconstruct_cli(tour, folder) for _ in range(args.repeat)]
+        # Alternate the two so that the load of this shared machine hits both alike.
+        service.start_worker(concurrency=1)
+        service.wait_ready(60)
+        cli, one = [], []
+        for _ in range(args.repeat):
+            cli.append(reconstruct_cli(tour, folder))
+            one.append(run_job(service, tour))
         results["reconstruct"] = {
             "command_s": min(c["command_s"] for c in cli),
             "stages_s": min(c["stages_s"] for c in cli),
+            "runs_command_s": [c["command_s"] for c in cli],
         }
-        print("reconstruct", results["reconstruct"], flush=True)
-
-        service.start_worker(concurrency=1)
-        service.wait_ready(60)
-        one = [run_job(service, tour) for _ in range(args.repeat)]
         results["service_1_worker"] = min(one, key=lambda r: r["seconds"])
+        results["service_1_worker"]["runs_s"] = [r["seconds"] for r in one]
+        print("reconstruct", results["reconstruct"], flush=True)
         print("service, 1 worker", results["service_1_worker"], flush=True)
 
         service.start_worker(concurrency=1)
         time.sleep(3)
         two = [run_job(service, tour) for _ in range(args.repeat)]
         results["service_2_workers"] = min(two, key=lambda r: r["seconds"])
+        results["service_2_workers"]["runs_s"] = [r["seconds"] for r in two]
         print("service, 2 workers", results["service_2_workers"], flush=True)
 
         base = results["reconstruct"]["command_s"]
