@@ -25,6 +25,7 @@ from pipeline.data import RoomLayout
 WIDTH_RATIO_RANGE = (0.65, 1.0)
 MAX_AXIS_CORRECTION_RAD = np.deg2rad(15.0)
 AXIS_KAPPA = 20.0
+AXIS_REFINE_RAD = np.deg2rad(4.0)
 #: Across a wall (rotation case 180) the two rooms' doors lie on opposite faces of
 #: the wall. Annotated layouts trace wall faces, so b is pushed back by a typical
 #: interior wall (2x4 studs and drywall, about 0.12 m). Openings are often no wall
@@ -86,26 +87,27 @@ class Hypotheses:
 def dominant_axis(polygon: np.ndarray, weights: np.ndarray | None = None, step: int = 8) -> float:
     """The layout's dominant wall direction modulo 90 degrees (radians in [-pi/4, pi/4)).
 
-    The mode (not the mean: noisy boundaries bias a mean) of the directions of
-    chords spanning ``step`` vertices, each weighted by its length and
-    confidence, folded modulo 90 degrees with a von Mises kernel. Annotated
-    polygons have few, exact edges: for them the weighted circular mean is used.
+    The mode, not the mean (an angled wall or a noisy boundary biases a mean), of
+    the directions of chords spanning ``step`` vertices (edges, for annotated
+    polygons with few vertices), each weighted by its length and confidence,
+    folded modulo 90 degrees with a von Mises kernel; then refined to the
+    weighted circular mean of the chords within a few degrees of that mode.
     """
-    sparse = len(polygon) < 4 * step
-    step = 1 if sparse else step
+    step = 1 if len(polygon) < 4 * step else step
     chords = np.roll(polygon, -step, axis=0) - polygon
     weight = np.hypot(chords[:, 0], chords[:, 1])
     if weights is not None:
         weight = weight * np.minimum(weights, np.roll(weights, -step))
     angles = np.arctan2(chords[:, 1], chords[:, 0])
-    if sparse:  # few exact edges: their weighted circular mean is best
-        return float(np.angle(np.sum(weight * np.exp(4j * angles))) / 4.0)
-    grid = np.deg2rad(np.arange(-45.0, 45.0, 0.05))
+    grid = np.deg2rad(np.arange(-45.0, 45.0, 0.25))
     density = (
         weight[None, :]
         * np.exp(AXIS_KAPPA * (np.cos(4.0 * (angles[None, :] - grid[:, None])) - 1.0))
     ).sum(1)
-    return float(grid[np.argmax(density)])
+    mode = grid[np.argmax(density)]
+    near = np.abs(_wrap_quarter(angles - mode)) < AXIS_REFINE_RAD
+    refined = mode + np.angle(np.sum(weight[near] * np.exp(4j * (angles[near] - mode)))) / 4.0
+    return float(_wrap_quarter(refined))
 
 
 def _wrap_quarter(angle: np.ndarray) -> np.ndarray:
