@@ -4,8 +4,9 @@ One interface, :class:`Verifier` (``score(hypotheses, tour, bevs) -> probabiliti
 three implementations:
 
 * ``oracle``: labels from ground truth (SALVe's tolerances, ``pipeline.oracle``).
-* ``geometric``: no learning; free-space penetration, layout overlap, W/D/O
-  agreement and cross-correlation of the overlapping floor and ceiling BEVs.
+* ``geometric`` (``pipeline.geometric``): no learning at run time; free-space
+  penetration, layout overlap, W/D/O agreement and cross-correlation of the
+  overlapping floor and ceiling BEVs.
 * ``onnx``: a verifier model file run with onnxruntime, batched; its model
   card (``<model>.json``) gives the input spec and the sha256 of the file.
 """
@@ -23,13 +24,12 @@ from typing import Protocol
 
 import cv2
 import numpy as np
-import shapely
-from shapely.geometry import Polygon
 
 from pipeline import bev as bev_lib
 from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import Tour, TourError
+from pipeline.geometric import GeometricVerifier
 from pipeline.hypotheses import Hypotheses
 from pipeline.options import ReconstructOptions
 from pipeline.oracle import oracle_labels
@@ -96,128 +96,6 @@ class OracleVerifier:
         if progress is not None:
             progress(1.0)
         return labels.astype(np.float64)
-
-
-# ------------------------------------------------------------------ geometric
-
-GEOMETRIC_RESOLUTION_M = 0.05
-GEOMETRIC_SIZE = int(bev_lib.EXTENT_M / GEOMETRIC_RESOLUTION_M)
-WDO_MATCH_DISTANCE_M = 0.3
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
-
-
-def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
-    """NCC of two grey images over a mask; 0 when fewer than 200 pixels overlap."""
-    if int(mask.sum()) < 200:
-        return 0.0
-    x = a[mask].astype(np.float64)
-    y = b[mask].astype(np.float64)
-    x -= x.mean()
-    y -= y.mean()
-    denominator = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / denominator) if denominator > 1e-9 else 0.0
-
-
-class GeometricVerifier:
-    """A hand-weighted score from layout geometry and BEV texture agreement.
-
-    Same-room hypotheses (rotation case 0) must overlap (IoU of the two room
-    shapes), see each other's camera inside the room, agree on the other
-    W/D/O and on floor / ceiling texture where both see it. Cross-wall ones
-    (case 180) must not penetrate each other's free space.
-    """
-
-    name = "geometric"
-    default_threshold = 0.5
-
-    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
-        n = len(hypotheses)
-        ids = hypotheses.pano_ids
-        shapes = {
-            pid: shapely.make_valid(Polygon(tour.layouts[pid].polygon).simplify(0.02))
-            for pid in ids
-        }
-        small = {
-            pid: (
-                cv2.cvtColor(
-                    bev_lib.downsample(bevs[pid].floor, GEOMETRIC_SIZE), cv2.COLOR_BGR2GRAY
-                ),
-                cv2.cvtColor(
-                    bev_lib.downsample(bevs[pid].ceiling, GEOMETRIC_SIZE), cv2.COLOR_BGR2GRAY
-                ),
-                bev_lib.downsample(bevs[pid].floor_mask, GEOMETRIC_SIZE) > 127,
-            )
-            for pid in ids
-        }
-        scores = np.zeros(n)
-        for k in range(n):
-            a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
-            aTb = hypotheses.aTb[k]
-            shape_a = shapes[a]
-            shape_b = shapely.affinity.affine_transform(
-                shapes[b],
-                [np.cos(aTb[2]), -np.sin(aTb[2]), np.sin(aTb[2]), np.cos(aTb[2]), aTb[0], aTb[1]],
-            )
-            inter = shape_a.intersection(shape_b).area
-            union = shape_a.union(shape_b).area
-            iou = inter / union if union > 0 else 0.0
-            penetration = inter / max(min(shape_a.area, shape_b.area), 1e-6)
-            b_in_a = shape_a.contains(shapely.Point(aTb[0], aTb[1]))
-            a_in_b = shape_b.contains(shapely.Point(0.0, 0.0))
-            agreement = self._wdo_agreement(
-                tour, a, b, aTb, hypotheses.wdo_a[k], hypotheses.wdo_b[k]
-            )
-            if hypotheses.rotation_case[k] == 0:
-                floor_a, ceiling_a, mask_a = small[a]
-                floor_b, ceiling_b, mask_b = small[b]
-                warped = [
-                    bev_lib.warp_to(
-                        view, aTb, GEOMETRIC_RESOLUTION_M, GEOMETRIC_SIZE, GEOMETRIC_RESOLUTION_M
-                    )
-                    for view in (floor_b, ceiling_b)
-                ]
-                warped_mask = (
-                    bev_lib.warp_to(
-                        mask_b.astype(np.uint8),
-                        aTb,
-                        GEOMETRIC_RESOLUTION_M,
-                        GEOMETRIC_SIZE,
-                        GEOMETRIC_RESOLUTION_M,
-                        cv2.INTER_NEAREST,
-                    )
-                    > 0
-                )
-                both = mask_a & warped_mask
-                ncc = 0.5 * (
-                    normalized_cross_correlation(floor_a, warped[0], both)
-                    + normalized_cross_correlation(ceiling_a, warped[1], both)
-                )
-                logit = -6.0 + 7.0 * iou + 3.0 * ncc + 0.8 * agreement + 1.0 * (b_in_a + a_in_b)
-            else:
-                logit = 2.0 - 12.0 * penetration + 0.8 * agreement - 2.0 * (b_in_a + a_in_b)
-            scores[k] = _sigmoid(logit)
-            if progress is not None and k % 256 == 0:
-                progress(k / max(n, 1))
-        return scores
-
-    @staticmethod
-    def _wdo_agreement(
-        tour: Tour, a: str, b: str, aTb: np.ndarray, skip_a: int, skip_b: int
-    ) -> float:
-        """Other W/D/O of b that land on a W/D/O of a of the same type, minus those that clash."""
-        wdos_a = [w for i, w in enumerate(tour.layouts[a].wdos) if i != skip_a]
-        wdos_b = [w for i, w in enumerate(tour.layouts[b].wdos) if i != skip_b]
-        if not wdos_a or not wdos_b:
-            return 0.0
-        centres_a = np.array([w.centre for w in wdos_a])
-        centres_b = cv.transform_points(aTb, np.array([w.centre for w in wdos_b]))
-        distance = np.linalg.norm(centres_a[:, None] - centres_b[None], axis=2)
-        same_type = np.array([[wa.kind == wb.kind for wb in wdos_b] for wa in wdos_a])
-        close = distance < WDO_MATCH_DISTANCE_M
-        return float((close & same_type).any(axis=1).sum() - (close & ~same_type).any(axis=1).sum())
 
 
 # ------------------------------------------------------------------ onnx

@@ -1,0 +1,230 @@
+"""The geometric verifier: a learning-free score of each alignment hypothesis.
+
+Per hypothesis, pano b's layout is placed in pano a's frame and compared with a's:
+
+* ``iou``: overlap of the two room shapes (same room: high; across a wall: ~0).
+* ``penetration_a`` / ``penetration_b``: the share of one contour lying deep inside the
+  other's free space (walls cutting through a room the other camera sees empty).
+* ``camera_in_other``: how many of the two cameras stand inside the other's room.
+* ``wall_agreement``: the share of b's contour within 0.15 m of a's contour.
+* ``wdo_matches`` / ``wdo_clashes``: other W/D/O of b landing on a W/D/O of a of the same /
+  another type.
+* ``floor_ncc`` / ``ceiling_ncc``: normalised cross-correlation of the overlapping BEV
+  textures, and ``bev_overlap``, the overlapping share.
+* ``width_ratio`` of the matched pair.
+
+The score is a logistic function of these features, one set of weights per rotation case.
+The weights (``WEIGHTS``) are fitted by ``bench/calibrate_geometric.py`` on the project's own
+synthetic tours (never on ZInD); they are constants here, so nothing is learned at run time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from pipeline import bev as bev_lib
+from pipeline import conventions as cv
+from pipeline.bev import PanoBEV
+from pipeline.data import Tour
+from pipeline.hypotheses import Hypotheses
+
+RESOLUTION_M = 0.05
+SIZE = int(bev_lib.EXTENT_M / RESOLUTION_M)
+WDO_MATCH_DISTANCE_M = 0.3
+WALL_AGREEMENT_M = 0.15
+PENETRATION_DEPTH_M = 0.25
+CONTOUR_SAMPLES = 96
+
+FEATURES = (
+    "iou",
+    "penetration_a",
+    "penetration_b",
+    "camera_in_other",
+    "wall_agreement",
+    "wdo_matches",
+    "wdo_clashes",
+    "floor_ncc",
+    "ceiling_ncc",
+    "bev_overlap",
+    "width_ratio",
+)
+
+#: Logistic weights per rotation case: bias first, then one per feature (FEATURES order).
+#: Fitted by bench/calibrate_geometric.py on synthetic tours; see that script's output.
+WEIGHTS = {
+    0: np.array(
+        [-8.380, 3.357, -1.568, -2.591, 0.742, 2.001, 1.053, 0.608, 1.332, 3.954, 0.372, 1.847]
+    ),
+    180: np.array(
+        [
+            -11.021,
+            1.713,
+            -17.484,
+            -7.442,
+            0.818,
+            3.734,
+            -2.566,
+            -3.112,
+            4.556,
+            -1.132,
+            7.359,
+            11.186,
+        ]
+    ),
+}
+
+
+def _sample_contour(polygon: np.ndarray, count: int = CONTOUR_SAMPLES) -> np.ndarray:
+    """``count`` points evenly spaced along a closed contour."""
+    closed = np.vstack([polygon, polygon[:1]])
+    lengths = np.hypot(*np.diff(closed, axis=0).T)
+    position = np.concatenate([[0.0], np.cumsum(lengths)])
+    targets = np.linspace(0.0, position[-1], count, endpoint=False)
+    return np.column_stack([np.interp(targets, position, closed[:, k]) for k in (0, 1)])
+
+
+def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    """NCC of two grey images over a mask; 0 when fewer than 200 pixels overlap."""
+    if int(mask.sum()) < 200:
+        return 0.0
+    x = a[mask].astype(np.float64)
+    y = b[mask].astype(np.float64)
+    x -= x.mean()
+    y -= y.mean()
+    denominator = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / denominator) if denominator > 1e-9 else 0.0
+
+
+def _wdo_agreement(
+    tour: Tour, a: str, b: str, aTb: np.ndarray, skip_a: int, skip_b: int
+) -> tuple[int, int]:
+    wdos_a = [w for i, w in enumerate(tour.layouts[a].wdos) if i != skip_a]
+    wdos_b = [w for i, w in enumerate(tour.layouts[b].wdos) if i != skip_b]
+    if not wdos_a or not wdos_b:
+        return 0, 0
+    centres_a = np.array([w.centre for w in wdos_a])
+    centres_b = cv.transform_points(aTb, np.array([w.centre for w in wdos_b]))
+    close = np.linalg.norm(centres_a[:, None] - centres_b[None], axis=2) < WDO_MATCH_DISTANCE_M
+    same = np.array([[wa.kind == wb.kind for wb in wdos_b] for wa in wdos_a])
+    return int((close & same).any(axis=1).sum()), int((close & ~same).any(axis=1).sum())
+
+
+def geometric_features(
+    hypotheses: Hypotheses,
+    tour: Tour,
+    bevs: dict[str, PanoBEV],
+    progress: Callable[[float], None] | None = None,
+) -> np.ndarray:
+    """(n, len(FEATURES)) feature matrix."""
+    ids = hypotheses.pano_ids
+    shapes = {
+        pid: shapely.make_valid(Polygon(tour.layouts[pid].polygon).simplify(0.02)) for pid in ids
+    }
+    samples = {pid: _sample_contour(tour.layouts[pid].polygon) for pid in ids}
+    inner = {pid: shapes[pid].buffer(-PENETRATION_DEPTH_M) for pid in ids}
+    small = {}
+    for pid in ids:
+        if pid in bevs:
+            small[pid] = (
+                cv2.cvtColor(bev_lib.downsample(bevs[pid].floor, SIZE), cv2.COLOR_BGR2GRAY),
+                cv2.cvtColor(bev_lib.downsample(bevs[pid].ceiling, SIZE), cv2.COLOR_BGR2GRAY),
+                bev_lib.downsample(bevs[pid].floor_mask, SIZE) > 127,
+            )
+    features = np.zeros((len(hypotheses), len(FEATURES)))
+    for k in range(len(hypotheses)):
+        a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
+        aTb = hypotheses.aTb[k]
+        c, s = np.cos(aTb[2]), np.sin(aTb[2])
+        shape_a = shapes[a]
+        shape_b = shapely.affinity.affine_transform(shapes[b], [c, -s, s, c, aTb[0], aTb[1]])
+        inner_b = shapely.affinity.affine_transform(inner[b], [c, -s, s, c, aTb[0], aTb[1]])
+        inter = shape_a.intersection(shape_b).area
+        union = shape_a.union(shape_b).area
+        contour_b = cv.transform_points(aTb, samples[b])
+        contour_a = samples[a]
+        penetration_a = float(shapely.contains_xy(inner_b, contour_a[:, 0], contour_a[:, 1]).mean())
+        penetration_b = float(
+            shapely.contains_xy(inner[a], contour_b[:, 0], contour_b[:, 1]).mean()
+        )
+        camera_in_other = float(shape_a.contains(shapely.Point(aTb[0], aTb[1]))) + float(
+            shape_b.contains(shapely.Point(0.0, 0.0))
+        )
+        wall_agreement = float(
+            (
+                shapely.distance(shape_a.boundary, shapely.points(contour_b)) < WALL_AGREEMENT_M
+            ).mean()
+        )
+        matches, clashes = _wdo_agreement(tour, a, b, aTb, hypotheses.wdo_a[k], hypotheses.wdo_b[k])
+        floor_ncc = ceiling_ncc = overlap = 0.0
+        if a in small and b in small:
+            floor_a, ceiling_a, mask_a = small[a]
+            floor_b, ceiling_b, mask_b = small[b]
+            warped_mask = (
+                bev_lib.warp_to(
+                    mask_b.astype(np.uint8),
+                    aTb,
+                    RESOLUTION_M,
+                    SIZE,
+                    RESOLUTION_M,
+                    cv2.INTER_NEAREST,
+                )
+                > 0
+            )
+            both = mask_a & warped_mask
+            overlap = float(both.sum()) / max(float(mask_a.sum()), 1.0)
+            if both.sum() >= 200:
+                floor_ncc = normalized_cross_correlation(
+                    floor_a, bev_lib.warp_to(floor_b, aTb, RESOLUTION_M, SIZE, RESOLUTION_M), both
+                )
+                ceiling_ncc = normalized_cross_correlation(
+                    ceiling_a,
+                    bev_lib.warp_to(ceiling_b, aTb, RESOLUTION_M, SIZE, RESOLUTION_M),
+                    both,
+                )
+        wa = tour.layouts[a].wdos[hypotheses.wdo_a[k]]
+        wb = tour.layouts[b].wdos[hypotheses.wdo_b[k]]
+        features[k] = (
+            inter / union if union > 0 else 0.0,
+            penetration_a,
+            penetration_b,
+            camera_in_other,
+            wall_agreement,
+            matches,
+            clashes,
+            floor_ncc,
+            ceiling_ncc,
+            overlap,
+            min(wa.width, wb.width) / max(wa.width, wb.width),
+        )
+        if progress is not None and k % 256 == 0:
+            progress(k / max(len(hypotheses), 1))
+    return features
+
+
+def logistic_scores(
+    features: np.ndarray, rotation_case: np.ndarray, weights: dict = WEIGHTS
+) -> np.ndarray:
+    scores = np.zeros(len(features))
+    for case, w in weights.items():
+        rows = rotation_case == case
+        logit = w[0] + features[rows] @ w[1:]
+        scores[rows] = 1.0 / (1.0 + np.exp(-logit))
+    return scores
+
+
+class GeometricVerifier:
+    """Layout geometry and BEV texture agreement, combined by fixed logistic weights."""
+
+    name = "geometric"
+    # Calibrated (balanced) probabilities: precision needs a high cut, as in the paper.
+    default_threshold = 0.93
+
+    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
+        return logistic_scores(
+            geometric_features(hypotheses, tour, bevs, progress), hypotheses.rotation_case
+        )
