@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from shapely.geometry import Polygon
 
 from pipeline import conventions as cv
 from pipeline.synth import scene as sc
@@ -47,6 +48,10 @@ class Style:
     vent_dir: np.ndarray  # (R,) angle
     leaf_colour: tuple[float, float, float]
     seed: int
+    sky_dir: np.ndarray  # (2,) where most daylight comes from: walls facing it are brighter
+    sky_strength: float
+    sun_dir: np.ndarray | None  # (3,) direction sunlight travels, None on an overcast day
+    sun_patches: list[tuple[int, np.ndarray]]  # (room, (4, 2) floor quad lit through a window)
 
 
 def make_style(home: Home) -> Style:
@@ -74,7 +79,7 @@ def make_style(home: Home) -> Style:
         if name == "wood":
             tone = rng.uniform(0.25, 0.75)
             floor_colour[k] = np.array([0.55, 0.36, 0.20]) * tone + rng.normal(0, 0.02, 3) + 0.05
-            floor_colour2[k] = floor_colour[k] * 0.55
+            floor_colour2[k] = floor_colour[k] * 0.72
         elif name == "tile":
             tone = rng.uniform(0.45, 0.85)
             floor_colour[k] = np.array([0.85, 0.80, 0.72]) * tone + rng.normal(0, 0.03, 3)
@@ -108,6 +113,18 @@ def make_style(home: Home) -> Style:
         angles.append(
             math.atan2(longest[1], longest[0]) + (math.pi / 2 if rng.random() < 0.3 else 0)
         )
+    sky = rng.uniform(-math.pi, math.pi)
+    sun_dir, patches = None, []
+    if rng.random() < 0.5:
+        azimuth, elevation = rng.uniform(-math.pi, math.pi), rng.uniform(0.35, 0.9)
+        sun_dir = np.array(
+            [
+                math.cos(azimuth) * math.cos(elevation),
+                math.sin(azimuth) * math.cos(elevation),
+                -math.sin(elevation),
+            ]
+        )
+        patches = _sun_patches(home, sun_dir)
     leaf = (
         tuple(np.array([0.50, 0.28, 0.12]) * rng.uniform(0.8, 1.2))
         if rng.random() < 0.5
@@ -126,13 +143,49 @@ def make_style(home: Home) -> Style:
         plank_length=rng.uniform(0.9, 1.8, n),
         tile_size=rng.choice([0.3, 0.4, 0.45, 0.6], n),
         light_xy=light_xy,
-        light_radius=rng.uniform(0.12, 0.25, n),
+        light_radius=rng.uniform(0.08, 0.18, n),
         light_power=rng.uniform(0.5, 1.2, n),
         vent_xy=vent_xy,
         vent_dir=vent_dir,
         leaf_colour=tuple(float(c) for c in leaf),
         seed=int(home.seed),
+        sky_dir=np.array([math.cos(sky), math.sin(sky)]),
+        sky_strength=float(rng.uniform(0.05, 0.2)),
+        sun_dir=sun_dir,
+        sun_patches=patches,
     )
+
+
+def _sun_patches(home: Home, sun_dir: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Floor quads lit by the sun through each window that faces it (occluders ignored)."""
+    horizontal = sun_dir[:2]
+    reach = 1.0 / max(-sun_dir[2], 1e-3)  # horizontal travel per meter of drop
+    out = []
+    for w in home.wdos:
+        if not w.exterior or w.kind != "window":
+            continue
+        room = w.rooms[0]
+        a, b = w.faces[room]
+        d = b - a
+        inward = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        if (
+            not home.rooms[room]
+            .shape.buffer(1e-3)
+            .contains(Polygon([a + inward * 0.01, b + inward * 0.01, (a + b) / 2 + inward * 0.02]))
+        ):
+            inward = -inward
+        if float(horizontal @ inward) < 0.15:
+            continue
+        quad = np.array(
+            [
+                a + horizontal * reach * w.bottom_m,
+                b + horizontal * reach * w.bottom_m,
+                b + horizontal * reach * w.top_m,
+                a + horizontal * reach * w.top_m,
+            ]
+        )
+        out.append((room, quad))
+    return out
 
 
 @dataclass
@@ -464,10 +517,10 @@ def shade(
         )
         sky = zz > camera_z - 0.2 + 0.6 * _value_noise(seed + 13, along * 3, zz, 0.5)
         outside = np.where(sky[:, None], np.array([0.9, 0.95, 1.0]), np.array([0.45, 0.55, 0.35]))
-        outside = outside * (0.8 + 0.4 * _value_noise(seed + 14, along, zz, 0.15))[:, None]
+        outside = outside * (0.6 + 0.8 * _value_noise(seed + 14, along, zz, 0.12))[:, None]
         cc = np.where(frame[:, None], np.array([0.88, 0.88, 0.86]), outside)
         c[sel] = cc
-        e = np.where(frame, 0.0, np.where(sky, 2.6, 1.6))
+        e = np.where(frame, 0.0, np.where(sky, 1.9, 0.7))
         em[sel] = e
     colour[m] = c
     emissive[m] = em
@@ -494,8 +547,40 @@ def shade(
     cosine = np.clip(np.sum(to_light * normal, axis=-1) / np.sqrt(np.maximum(dist2, 1e-9)), 0, 1)
     power = style.light_power[room_of]
     direct = power * cosine * 4.0 / (4.0 + dist2)
-    ambient = 0.55 + 0.1 * np.exp(-dist2 / 8.0)
-    radiance = colour * (ambient + 0.55 * direct)[..., None] + emissive[..., None]
+    ambient = 0.48 + 0.1 * np.exp(-dist2 / 8.0)
+    # daylight from one side of the home: walls facing it are brighter than the others
+    ambient = ambient * (
+        1.0
+        + style.sky_strength
+        * (normal[..., 0] * style.sky_dir[0] + normal[..., 1] * style.sky_dir[1])
+    )
+    light = ambient + 0.75 * direct
+    # a soft glow on the ceiling around each fixture
+    m = hits.kind == CEILING
+    rr2 = (px[m] - lx[m]) ** 2 + (py[m] - ly[m]) ** 2
+    light[m] += 0.35 * power[m] * np.exp(-rr2 / 0.5)
+    # sun patches on the floor, through the windows that face the sun
+    if style.sun_patches:
+        m = np.nonzero(hits.kind == FLOOR)
+        fx, fy, froom = px[m], py[m], room_of[m]
+        lit = np.zeros(len(fx), dtype=bool)
+        for room, quad in style.sun_patches:
+            sel = froom == room
+            inside = sel.copy()
+            for k in range(4):
+                p, q = quad[k], quad[(k + 1) % 4]
+                side = (q[0] - p[0]) * (fy - p[1]) - (q[1] - p[1]) * (fx - p[0])
+                inside &= side >= 0
+            inside2 = sel.copy()
+            for k in range(4):
+                p, q = quad[k], quad[(k + 1) % 4]
+                side = (q[0] - p[0]) * (fy - p[1]) - (q[1] - p[1]) * (fx - p[0])
+                inside2 &= side <= 0
+            lit |= inside | inside2
+        boost = light[m]
+        boost[lit] += 1.4
+        light[m] = boost
+    radiance = colour * light[..., None] + emissive[..., None]
     return radiance, region
 
 
@@ -508,7 +593,10 @@ def _tripod(height: int, width: int, rng: np.random.Generator) -> np.ndarray:
     for k in range(3):
         centre = (rng.uniform(0, 1) + k / 3.0) % 1.0
         du = np.abs(((u - centre + 0.5) % 1.0) - 0.5)
-        legs = np.maximum(legs, (du[None, :] < 0.008) * np.clip((v[:, None] - 0.88) / 0.03, 0, 1))
+        half_width = 0.002 + 0.05 * np.clip(v[:, None] - 0.88, 0, None)  # wider towards the nadir
+        legs = np.maximum(
+            legs, (du[None, :] < half_width) * np.clip((v[:, None] - 0.88) / 0.03, 0, 1)
+        )
     mask = np.maximum(band, legs)
     return 1.0 - 0.93 * mask
 
