@@ -16,22 +16,13 @@ from pipeline.synth.generate import SynthOptions, generate_tour
 # (seed, rooms). Seeds are fixed, not picked: a failing one is a finding, marked below.
 CASES = [(0, 4), (1, 5), (2, 6), (3, 7), (4, 8), (5, 9), (6, 5), (7, 6)]
 
-#: Known failures of the pipeline, not of the data (see the synth branch report):
-#: hypotheses.dominant_axis takes the weighted circular mean of 4*angle for sparse
-#: (annotated) polygons, which angled walls pull by several degrees, so the axis
-#: correction turns right door alignments 1-9 degrees off and the oracle rejects them.
-#: The 0.12 m wall thickness assumed across a door (hypotheses.WALL_THICKNESS_M) vs
-#: the generated 0.10-0.20 m leaves 5-8 cm per door hop, which costs IoU.
-_AXIS = "hypotheses.dominant_axis: angled walls bias the axis correction (1-9 deg)"
-_WALL = "and 0.19-0.20 m walls vs the assumed 0.12 m cost 5-9 cm per door hop (IoU < 0.95)"
-KNOWN: dict[int, str] = {
-    0: _AXIS,
-    1: _AXIS,
-    4: f"{_AXIS}, {_WALL}",
-    5: _AXIS,
-    6: f"{_AXIS}, {_WALL}",
-    7: _AXIS,
-}
+#: Known shortfalls of the pipeline, not of the data: across a door the pipeline assumes
+#: a 0.12 m wall (hypotheses.WALL_THICKNESS_M) where these homes have 0.10-0.20 m walls,
+#: so each door hop is off by up to 8 cm along the wall normal and the floorplan IoU of
+#: these seeds ends at 0.90-0.945 (all panos localized). Measured: seed 0 0.928, seed 2
+#: 0.945, seed 6 0.900.
+_WALL = "assumed 0.12 m walls vs generated 0.10-0.20 m: IoU 0.90-0.945 < 0.95"
+KNOWN: dict[int, str] = {0: _WALL, 2: _WALL, 6: _WALL}
 
 
 @pytest.mark.parametrize("seed,rooms", CASES)
