@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.data import RoomLayout, Tour
+from pipeline.data import WDO, RoomLayout, Tour
 from pipeline.tour import read_image
 
 EXTENT_M = 10.0
@@ -147,3 +147,69 @@ def warp_to(
 
 def downsample(view: np.ndarray, size_out: int) -> np.ndarray:
     return cv2.resize(view, (size_out, size_out), interpolation=cv2.INTER_AREA)
+
+
+def hypothesis_preview(
+    bev_a: PanoBEV,
+    bev_b: PanoBEV,
+    aTb: np.ndarray,
+    wdo_a: WDO | None = None,
+    wdo_b: WDO | None = None,
+) -> np.ndarray:
+    """BGR picture of one hypothesis for annotators: floor | ceiling, both panos blended.
+
+    Pano b's views are warped into pano a's frame by aTb; where only one pano sees the
+    floor its own texture shows, where both do they are averaged, so a right alignment
+    looks sharp and a wrong one doubled. The matched W/D/O of a is drawn in green, b's in
+    magenta, each camera as a dot.
+    """
+    size = bev_a.size
+    transform = pixel_from_frame(size, bev_a.resolution_m)
+    panels = []
+    for view, mask in (("floor", "floor_mask"), ("ceiling", "ceiling_mask")):
+        image_a = getattr(bev_a, view).astype(np.float32)
+        mask_a = getattr(bev_a, mask) > 0
+        image_b = warp_to(
+            getattr(bev_b, view), aTb, bev_b.resolution_m, size, bev_a.resolution_m
+        ).astype(np.float32)
+        mask_b = (
+            warp_to(
+                getattr(bev_b, mask),
+                aTb,
+                bev_b.resolution_m,
+                size,
+                bev_a.resolution_m,
+                cv2.INTER_NEAREST,
+            )
+            > 0
+        )
+        both = (mask_a & mask_b)[..., None]
+        blended = np.where(
+            both,
+            0.5 * (image_a + image_b),
+            np.where(mask_a[..., None], image_a, image_b * mask_b[..., None]),
+        )
+        panel = np.clip(blended, 0, 255).astype(np.uint8)
+        for wdo, pose_, colour in (
+            (wdo_a, cv.pose(0, 0, 0), (0, 200, 0)),
+            (wdo_b, aTb, (200, 0, 200)),
+        ):
+            centre = cv.transform_points(pose_, np.zeros((1, 2)))[0]
+            dot = np.round(centre @ transform[:2, :2].T + transform[:2, 2]).astype(int)
+            cv2.circle(panel, tuple(int(v) for v in dot), 5, colour, -1, cv2.LINE_AA)
+            if wdo is not None:
+                ends = cv.transform_points(pose_, np.stack([wdo.start, wdo.end]))
+                pixels = np.round(ends @ transform[:2, :2].T + transform[:2, 2]).astype(int)
+                cv2.line(
+                    panel,
+                    tuple(int(v) for v in pixels[0]),
+                    tuple(int(v) for v in pixels[1]),
+                    colour,
+                    3,
+                    cv2.LINE_AA,
+                )
+        cv2.putText(
+            panel, view, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA
+        )
+        panels.append(panel)
+    return np.concatenate(panels, axis=1)
