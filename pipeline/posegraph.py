@@ -125,21 +125,26 @@ def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> 
     return edges
 
 
-def _components(n: int, edges: list[PairEdge]) -> list[list[int]]:
-    parent = list(range(n))
+def connected_components(nodes: list, pairs: list[tuple]) -> list[list]:
+    """Groups of nodes joined by pairs (union-find), each in the nodes' order, by first node."""
+    parent = {node: node for node in nodes}
 
-    def find(x: int) -> int:
+    def find(x):
         while parent[x] != x:
             parent[x] = parent[parent[x]]
             x = parent[x]
         return x
 
-    for edge in edges:
-        parent[find(edge.a)] = find(edge.b)
-    groups: dict[int, list[int]] = defaultdict(list)
-    for i in range(n):
-        groups[find(i)].append(i)
+    for a, b in pairs:
+        parent[find(a)] = find(b)
+    groups: dict = defaultdict(list)
+    for node in nodes:
+        groups[find(node)].append(node)
     return list(groups.values())
+
+
+def _components(n: int, edges: list[PairEdge]) -> list[list[int]]:
+    return connected_components(list(range(n)), [(e.a, e.b) for e in edges])
 
 
 def spanning_tree_poses(nodes: list[int], edges: list[PairEdge]) -> dict[int, np.ndarray]:

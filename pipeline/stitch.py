@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,7 +22,7 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import conventions as cv
 from pipeline.data import RoomLayout
-from pipeline.posegraph import PoseGraphResult
+from pipeline.posegraph import PoseGraphResult, connected_components
 
 ROOM_IOU = 0.5
 RAYS_PER_PANO = 360
@@ -127,14 +126,8 @@ def _polygonal(geometry: BaseGeometry) -> BaseGeometry:
 def group_rooms(
     pano_ids: list[str], placed: dict[str, BaseGeometry], min_iou: float = ROOM_IOU
 ) -> list[list[str]]:
-    parent = {p: p for p in pano_ids}
-
-    def find(x: str) -> str:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
+    """Panos whose placed layouts overlap with IoU >= min_iou share a room (transitively)."""
+    pairs = []
     for i, a in enumerate(pano_ids):
         for b in pano_ids[i + 1 :]:
             shape_a, shape_b = placed[a], placed[b]
@@ -142,11 +135,8 @@ def group_rooms(
                 continue
             union = shape_a.union(shape_b).area
             if union > 0 and shape_a.intersection(shape_b).area / union >= min_iou:
-                parent[find(a)] = find(b)
-    groups: dict[str, list[str]] = defaultdict(list)
-    for p in pano_ids:
-        groups[find(p)].append(p)
-    return sorted(groups.values(), key=lambda g: pano_ids.index(g[0]))
+                pairs.append((a, b))
+    return connected_components(pano_ids, pairs)
 
 
 def stitch_floorplan(
