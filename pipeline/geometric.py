@@ -12,6 +12,9 @@ Per hypothesis, pano b's layout is placed in pano a's frame and compared with a'
 * ``floor_ncc`` / ``ceiling_ncc``: normalised cross-correlation of the overlapping BEV
   textures, and ``bev_overlap``, the overlapping share.
 * ``width_ratio`` of the matched pair.
+* ``door_view_ncc``: across a wall, each camera sees a wedge of the other room's floor
+  through the door or opening; its texture there must match what the other pano saw of its
+  own floor (NCC, both ways, averaged).
 
 The score is a logistic function of these features, one set of weights per rotation case.
 The weights (``WEIGHTS``) are fitted by ``bench/calibrate_geometric.py`` on the project's own
@@ -52,28 +55,45 @@ FEATURES = (
     "ceiling_ncc",
     "bev_overlap",
     "width_ratio",
+    "door_view_ncc",
 )
 
 #: Logistic weights per rotation case: bias first, then one per feature (FEATURES order).
-#: Fitted by bench/calibrate_geometric.py on synthetic tours; see that script's output.
+#: Fitted by `python bench/calibrate_geometric.py --tours 16` on synthetic tours (12 to fit,
+#: 4 held out: precision 0.95 / recall 0.60 at 0.9, 0.96 / 0.49 at 0.95 on the held-out ones).
 WEIGHTS = {
     0: np.array(
-        [-8.380, 3.357, -1.568, -2.591, 0.742, 2.001, 1.053, 0.608, 1.332, 3.954, 0.372, 1.847]
+        [
+            -7.328,
+            3.381,
+            -2.306,
+            -3.869,
+            0.620,
+            2.875,
+            0.885,
+            0.856,
+            2.022,
+            2.233,
+            1.157,
+            0.375,
+            0.000,
+        ]
     ),
     180: np.array(
         [
-            -11.021,
-            1.713,
-            -17.484,
-            -7.442,
-            0.818,
-            3.734,
-            -2.566,
-            -3.112,
-            4.556,
-            -1.132,
-            7.359,
-            11.186,
+            -12.763,
+            3.011,
+            -13.379,
+            -7.700,
+            -0.512,
+            6.273,
+            -2.636,
+            -2.985,
+            2.913,
+            -0.621,
+            5.047,
+            11.900,
+            4.457,
         ]
     ),
 }
@@ -112,6 +132,31 @@ def _wdo_agreement(
     close = np.linalg.norm(centres_a[:, None] - centres_b[None], axis=2) < WDO_MATCH_DISTANCE_M
     same = np.array([[wa.kind == wb.kind for wb in wdos_b] for wa in wdos_a])
     return int((close & same).any(axis=1).sum()), int((close & ~same).any(axis=1).sum())
+
+
+DOOR_VIEW_DEPTH_M = 3.0
+DOOR_VIEW_MIN_PIXELS = 80
+
+
+def door_view_mask(wdo_start: np.ndarray, wdo_end: np.ndarray) -> np.ndarray:
+    """Pixels (SIZE x SIZE grid, the pano's frame) of the wedge seen through a W/D/O."""
+    far = [p + DOOR_VIEW_DEPTH_M * p / max(np.linalg.norm(p), 1e-6) for p in (wdo_start, wdo_end)]
+    corners = np.array([wdo_start, far[0], far[1], wdo_end])
+    transform = bev_lib.pixel_from_frame(SIZE, RESOLUTION_M)
+    pixels = corners @ transform[:2, :2].T + transform[:2, 2]
+    mask = np.zeros((SIZE, SIZE), np.uint8)
+    cv2.fillPoly(mask, [np.round(pixels).astype(np.int32)], 1)
+    return mask > 0
+
+
+def _door_view_ncc(floor_a, mask_b_in_a, floor_b_in_a, wedge_a) -> float | None:
+    """NCC of a's floor texture and b's, where a looks through its W/D/O onto b's floor."""
+    region = wedge_a & mask_b_in_a
+    if region.sum() < DOOR_VIEW_MIN_PIXELS:
+        return None
+    return (
+        normalized_cross_correlation(floor_a, floor_b_in_a, region) if region.sum() >= 200 else None
+    )
 
 
 def geometric_features(
@@ -188,6 +233,31 @@ def geometric_features(
                 )
         wa = tour.layouts[a].wdos[hypotheses.wdo_a[k]]
         wb = tour.layouts[b].wdos[hypotheses.wdo_b[k]]
+        door_view = 0.0
+        if a in small and b in small and hypotheses.rotation_case[k] == 180:
+            bTa = cv.inverse(aTb)
+            views = []
+            for this, other, pose_, wdo in ((a, b, aTb, wa), (b, a, bTa, wb)):
+                floor_this = small[this][0]
+                floor_other, _, mask_other = small[other]
+                warped_floor = bev_lib.warp_to(floor_other, pose_, RESOLUTION_M, SIZE, RESOLUTION_M)
+                warped_mask = (
+                    bev_lib.warp_to(
+                        mask_other.astype(np.uint8),
+                        pose_,
+                        RESOLUTION_M,
+                        SIZE,
+                        RESOLUTION_M,
+                        cv2.INTER_NEAREST,
+                    )
+                    > 0
+                )
+                value = _door_view_ncc(
+                    floor_this, warped_mask, warped_floor, door_view_mask(wdo.start, wdo.end)
+                )
+                if value is not None:
+                    views.append(value)
+            door_view = float(np.mean(views)) if views else 0.0
         features[k] = (
             inter / union if union > 0 else 0.0,
             penetration_a,
@@ -200,6 +270,7 @@ def geometric_features(
             ceiling_ncc,
             overlap,
             min(wa.width, wb.width) / max(wa.width, wb.width),
+            door_view,
         )
         if progress is not None and k % 256 == 0:
             progress(k / max(len(hypotheses), 1))
@@ -221,8 +292,8 @@ class GeometricVerifier:
     """Layout geometry and BEV texture agreement, combined by fixed logistic weights."""
 
     name = "geometric"
-    # Calibrated (balanced) probabilities: precision needs a high cut, as in the paper.
-    default_threshold = 0.93
+    # The lowest cut with precision >= 0.95 on the held-out synthetic tours (see WEIGHTS).
+    default_threshold = 0.95
 
     def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
         return logistic_scores(

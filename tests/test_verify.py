@@ -118,3 +118,29 @@ def test_model_card_mismatches_are_refused(tmp_path):
     model.with_suffix(".json").unlink()
     with pytest.raises(TourError, match="model card missing"):
         OnnxVerifier(model)
+
+
+def test_geometric_verifier_ranks_right_alignments_first(tmp_path):
+    from pipeline import bev
+    from pipeline.geometric import FEATURES, GeometricVerifier, geometric_features
+    from pipeline.hypotheses import generate
+    from pipeline.tour import load_tour
+    from pipeline.verify import hypothesis_labels
+    from tests.scenes import two_room_scene, write_tour
+
+    rooms, panos = two_room_scene()
+    tour = load_tour(write_tour(tmp_path / "tour", rooms, panos), "gt")
+    hypotheses = generate(tour.pano_ids, tour.layouts)
+    bevs = bev.render_tour_bevs(tour)
+    scores = GeometricVerifier().score(hypotheses, tour, bevs)
+    labels = hypothesis_labels(hypotheses, tour)
+    for pair in {(a, b) for a, b in zip(hypotheses.pano_a, hypotheses.pano_b, strict=True)}:
+        rows = (hypotheses.pano_a == pair[0]) & (hypotheses.pano_b == pair[1])
+        assert scores[rows & labels].min() > scores[rows & ~labels].max() + 0.2
+    features = geometric_features(hypotheses, tour, bevs)
+    iou = features[:, FEATURES.index("iou")]
+    same_room_right = labels & (hypotheses.rotation_case == 0)
+    np.testing.assert_allclose(
+        iou[same_room_right], 1.0, atol=0.02
+    )  # the same room, placed exactly
+    assert (iou[labels & (hypotheses.rotation_case == 180)] < 0.01).all()  # rooms side by side
