@@ -70,6 +70,10 @@ def validate_geojson(data: dict, pano_ids: list[str] | None = None) -> None:
                 f"{where}: room must be a (Multi)Polygon",
             )
             _require(shape(geometry).is_valid, f"{where}: invalid room geometry")
+            for polygon in getattr(shape(geometry), "geoms", [shape(geometry)]):
+                _require(
+                    polygon.exterior.is_ccw, f"{where}: exterior ring must be counter-clockwise"
+                )
             _require(
                 abs(shape(geometry).area - props["area_m2"]) < 0.01, f"{where}: area_m2 disagrees"
             )

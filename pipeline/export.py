@@ -10,6 +10,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import shapely
 from shapely.geometry import mapping
 from shapely.geometry.base import BaseGeometry
 
@@ -37,10 +38,11 @@ def _round(values, digits: int = 4) -> list:
 
 
 def _geometry(geometry: BaseGeometry) -> dict | None:
+    """GeoJSON geometry; polygons follow RFC 7946's right-hand rule (exteriors counter-clockwise)."""
     if geometry is None or geometry.is_empty:
         return None
-    data = mapping(geometry)
-    return json.loads(json.dumps(data, default=float))
+    geometry = shapely.orient_polygons(shapely.set_precision(geometry, 1e-4), exterior_cw=False)
+    return json.loads(json.dumps(mapping(geometry), default=float))
 
 
 def placed_wdos(tour: Tour, poses: PoseGraphResult) -> list[dict]:
