@@ -59,9 +59,10 @@ class Workspace:
     def first_unfinished(self) -> str | None:
         return next((stage for stage in STAGES if not self.done(stage)), None)
 
-    def clear(self) -> None:
+    def clear(self, keep: tuple[str, ...] = ()) -> None:
         for path in self.work_dir.glob("*.pkl"):
-            path.unlink()
+            if path.stem not in keep:
+                path.unlink()
 
 
 @dataclass(frozen=True)
@@ -224,10 +225,11 @@ def reconstruct(
     """
     options = options or ReconstructOptions()
     workspace = Workspace(Path(out_dir))
-    if not resume and workspace.work_dir.exists():
-        workspace.clear()
     for stage in STAGES:
         if resume and workspace.done(stage):
             continue
         run_stage(stage, tour_dir, workspace, options, progress)
+        if stage == "layout" and not resume:
+            # Only now, with the input validated, drop what an earlier run left.
+            workspace.clear(keep=("layout", "timings"))
     return workspace.load("export")
