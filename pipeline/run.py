@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import bev, export, hypotheses, posegraph, stitch, verify
+from pipeline.data import TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
@@ -225,6 +226,11 @@ def reconstruct(
     """
     options = options or ReconstructOptions()
     workspace = Workspace(Path(out_dir))
+    if resume and workspace.done("options") and workspace.load("options") != options:
+        raise TourError(
+            f"{workspace.work_dir}: was run with other options ({workspace.load('options')!r}); "
+            "resume it with the same options, or run without --resume"
+        )
     for stage in STAGES:
         if resume and workspace.done(stage):
             continue
@@ -232,4 +238,5 @@ def reconstruct(
         if stage == "layout" and not resume:
             # Only now, with the input validated, drop what an earlier run left.
             workspace.clear(keep=("layout", "timings"))
+            workspace.save("options", options)
     return workspace.load("export")

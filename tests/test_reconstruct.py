@@ -220,3 +220,24 @@ def test_repeated_vertices_do_not_lose_hypotheses(tour_dir, tmp_path):
     )
     report = json.loads((out / "report.json").read_text())
     assert report["hypotheses"] > 0 and report["components"] == [3]
+
+
+def test_resume_refuses_other_options(tour_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert (
+        main(["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"])
+        == 0
+    )
+    code = main(
+        [
+            "reconstruct",
+            str(tour_dir),
+            "--out",
+            str(out),
+            "--verifier",
+            "geometric",
+            "--quiet",
+            "--resume",
+        ]
+    )
+    assert code == 2 and "other options" in capsys.readouterr().err
