@@ -16,6 +16,7 @@ import importlib
 import logging
 import shutil
 import uuid
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -60,6 +61,40 @@ def job_paths(settings: Settings, job_id: str) -> JobPaths:
 
 def load_pipeline(settings: Settings) -> ModuleType:
     return importlib.import_module(settings.pipeline_module)
+
+
+# Stage outputs a worker process read last, by (path, mtime, size): consecutive verification
+# chunks of one job on one process then read the tour and its BEVs once, not once per chunk.
+_loaded: OrderedDict[tuple[str, int, int], object] = OrderedDict()
+_LOADED_MAX = 4
+
+
+_cached_types: dict[type, type] = {}
+
+
+def cached_workspace(pipeline, out_dir):  # noqa: ANN001, ANN201 - the pipeline's Workspace type
+    base = pipeline.Workspace
+    kind = _cached_types.get(base)
+    if kind is None:
+
+        class CachedWorkspace(base):
+            def load(self, name: str):  # noqa: ANN201
+                if name not in ("layout", "bev", "hypotheses"):
+                    return super().load(name)
+                path = self.path(name)
+                info = path.stat()
+                key = (str(path), info.st_mtime_ns, info.st_size)
+                if key in _loaded:
+                    _loaded.move_to_end(key)
+                    return _loaded[key]
+                value = super().load(name)
+                _loaded[key] = value
+                while len(_loaded) > _LOADED_MAX:
+                    _loaded.popitem(last=False)
+                return value
+
+        kind = _cached_types[base] = CachedWorkspace
+    return kind(out_dir)
 
 
 def overall_progress(stage_progress: dict[str, float]) -> float:

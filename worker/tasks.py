@@ -14,7 +14,6 @@ import os
 import socket
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -196,40 +195,6 @@ class StepRun:
             flow.queue_webhook(self.settings, self.job_id)
 
 
-# Stage outputs a worker process read last, by (path, mtime, size): consecutive verification
-# chunks of one job on one process then read the tour and its BEVs once, not once per chunk.
-_loaded: OrderedDict[tuple[str, int, int], object] = OrderedDict()
-_LOADED_MAX = 4
-
-
-_cached_types: dict[type, type] = {}
-
-
-def cached_workspace(pipeline, out_dir):  # noqa: ANN001, ANN201 - the pipeline's Workspace type
-    base = pipeline.Workspace
-    kind = _cached_types.get(base)
-    if kind is None:
-
-        class CachedWorkspace(base):
-            def load(self, name: str):  # noqa: ANN201
-                if name not in ("layout", "bev", "hypotheses"):
-                    return super().load(name)
-                path = self.path(name)
-                info = path.stat()
-                key = (str(path), info.st_mtime_ns, info.st_size)
-                if key in _loaded:
-                    _loaded.move_to_end(key)
-                    return _loaded[key]
-                value = super().load(name)
-                _loaded[key] = value
-                while len(_loaded) > _LOADED_MAX:
-                    _loaded.popitem(last=False)
-                return value
-
-        kind = _cached_types[base] = CachedWorkspace
-    return kind(out_dir)
-
-
 def _options(run: StepRun):  # noqa: ANN202
     from pipeline.options import ReconstructOptions
 
@@ -268,7 +233,7 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
     try:
         pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = cached_workspace(pipeline, paths.out)
+        workspace = flow.cached_workspace(pipeline, paths.out)
         with run.watch():
             if workspace.done(stage):
                 seconds, count = 0.0, None  # finished before a crash; keep its timing
@@ -317,7 +282,7 @@ def verify_chunk_task(  # noqa: ANN001
     try:
         pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = cached_workspace(pipeline, paths.out)
+        workspace = flow.cached_workspace(pipeline, paths.out)
         name = f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}"
         start = time.perf_counter()
         started = utcnow()

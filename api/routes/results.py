@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 from typing import Annotated, Any
 
+import cv2
+import numpy as np
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, Response
 
@@ -142,6 +144,40 @@ def alignment_preview(aid: str, job: JobDep, settings: SettingsDep) -> Response:
             "not_implemented",
             "alignment previews need pipeline.bev.hypothesis_preview, not in this build yet",
         )
-    paths = flow.job_paths(settings, job.id)
-    png = preview(paths.tour, paths.out, match)
-    return Response(png, media_type="image/png")
+    image = _render_preview(job, settings, match, preview)
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise ApiError(500, "internal_error", "the preview could not be encoded as PNG")
+    return Response(png.tobytes(), media_type="image/png")
+
+
+def _render_preview(job: Job, settings: Settings, match: dict, preview) -> np.ndarray:  # noqa: ANN001
+    pipeline = flow.load_pipeline(settings)
+    workspace = flow.cached_workspace(pipeline, flow.job_paths(settings, job.id).out)
+    if not all(workspace.done(name) for name in ("layout", "bev", "hypotheses")):
+        raise ApiError(
+            409,
+            "preview_unavailable",
+            "the job's stage outputs (BEV views) are gone; restart it from scratch to preview",
+        )
+    tour = workspace.load("layout")
+    bevs = workspace.load("bev")
+    layouts = getattr(tour, "layouts", None)
+    if not isinstance(bevs, dict) or layouts is None:
+        raise ApiError(409, "preview_unavailable", "this job's stage outputs hold no BEV views")
+    a, b = match["pano_a"], match["pano_b"]
+    hypotheses = workspace.load("hypotheses")
+    index = _hypothesis_index(str(match["id"]))
+    if index is not None and index < len(hypotheses):
+        aTb = np.asarray(hypotheses.aTb[index], dtype=np.float64)  # exact, not the rounded JSON
+    else:
+        pose = match["relative_pose"]
+        aTb = np.array([pose["x"], pose["y"], np.deg2rad(pose["yaw_deg"])])
+    wdos_a, wdos_b = layouts[a].wdos, layouts[b].wdos
+    wdo_a = wdos_a[match["wdo_a"]] if 0 <= match["wdo_a"] < len(wdos_a) else None
+    wdo_b = wdos_b[match["wdo_b"]] if 0 <= match["wdo_b"] < len(wdos_b) else None
+    return preview(bevs[a], bevs[b], aTb, wdo_a, wdo_b)
+
+
+def _hypothesis_index(aid: str) -> int | None:
+    return int(aid[1:]) if aid.startswith("h") and aid[1:].isdigit() else None

@@ -547,12 +547,9 @@ def test_results_and_alignment_pages(client: TestClient, settings: Settings, tou
     assert_error(
         client.get(f"{base}/alignments/nope/preview.png", headers=auth()), 404, "not_found"
     )
+    # Without the stage outputs (only result files here) there is nothing to draw from.
     preview = client.get(f"{base}/alignments/h0/preview.png", headers=auth())
-    assert preview.status_code in (200, 501)
-    if preview.status_code == 501:
-        assert_error(preview, 501, "not_implemented", "hypothesis_preview")
-    else:
-        assert preview.content.startswith(b"\x89PNG")
+    assert_error(preview, 409, "preview_unavailable", "restart")
 
 
 def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import http.server
+import io
 import json
 import shutil
 import threading
@@ -16,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 from tests.service.conftest import (
     KEY_A,
@@ -84,6 +86,14 @@ def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
     results = validate_results(stack.client, job, synth_tour)
     assert job["stages"]["verify"]["count"] == len(results["alignments"]) > 0
     assert results["report"]["hypotheses"]
+    best = results["alignments"][0]
+    preview = stack.client.get(
+        f"/v1/jobs/{job['id']}/alignments/{best['id']}/preview.png", headers=auth()
+    )
+    assert preview.status_code == 200 and preview.headers["content-type"] == "image/png"
+    image = Image.open(io.BytesIO(preview.content))
+    image.load()
+    assert image.size[0] > image.size[1] > 0  # floor | ceiling side by side
     assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)).status_code == 404
     answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B))
     assert answer.status_code == 404
