@@ -163,6 +163,33 @@ def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+# SHA-256 of stored files by (path, mtime, size): listing 200 panos must not re-read 8 GB.
+_digests: dict[tuple[str, int, int], str] = {}
+
+
+def _file_key(path: Path) -> tuple[str, int, int]:
+    info = path.stat()
+    return (str(path), info.st_mtime_ns, info.st_size)
+
+
+def remember_sha256(path: Path, digest: str) -> None:
+    if len(_digests) > 100_000:
+        _digests.clear()
+    _digests[_file_key(path)] = digest
+
+
+def file_sha256(path: Path) -> str:
+    key = _file_key(path)
+    digest = _digests.get(key)
+    if digest is None:
+        hasher = hashlib.sha256()
+        with path.open("rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                hasher.update(block)
+        digest = _digests[key] = hasher.hexdigest()
+    return digest
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
@@ -248,15 +275,32 @@ def extract_tour_zip(path: Path, staging: Staging, settings: Settings) -> tuple[
             parts = pure.parts[strip:]
             if not parts or parts[-1].startswith(".") or "__MACOSX" in parts:
                 continue
-            data = archive.read(entry)
+            if len(parts) == 2 and parts[0] == "panos":
+                kind = "pano"
+                limit, setting = settings.max_image_bytes, "PANOPLAN_MAX_IMAGE_BYTES"
+            elif parts == (ZIND_NAME,) or (len(parts) == 2 and parts[0] == "horizon_net"):
+                kind = "layout"
+                limit, setting = settings.max_layout_bytes, "PANOPLAN_MAX_LAYOUT_BYTES"
+            else:
+                continue  # anything else in the zip (READMEs, thumbnails) is not even read
+            name = "/".join(parts)
+            if entry.file_size > limit:
+                # Checked on the header, before anything is unpacked into memory.
+                raise ApiError(
+                    413,
+                    "image_too_large" if kind == "pano" else "layout_too_large",
+                    f"{name}: {entry.file_size} bytes is over the limit of {limit} ({setting})",
+                    {"entry": name},
+                )
+            data = archive.read(entry)  # reads at most file_size bytes, then checks the CRC
             size += len(data)
             if size > settings.max_zip_uncompressed_bytes:
                 raise ApiError(
                     413, "zip_too_large", "tour zip unpacks to more than its header says"
                 )
-            if len(parts) == 2 and parts[0] == "panos":
+            if kind == "pano":
                 check_pano_name(parts[1])
-                check_image(data, "/".join(parts), settings)
+                check_image(data, name, settings)
                 panos += 1
                 if panos > settings.max_panos:
                     raise too_many_panos(settings, panos)
@@ -264,9 +308,8 @@ def extract_tour_zip(path: Path, staging: Staging, settings: Settings) -> tuple[
             elif parts == (ZIND_NAME,):
                 check_layout(data, ZIND_NAME, settings)
                 staging.write(ZIND_NAME, data)
-            elif len(parts) == 2 and parts[0] == "horizon_net":
+            else:
                 staging.write(check_layout(data, parts[1], settings), data)
-            # Anything else in the zip (READMEs, thumbnails) is ignored.
         return panos, size
 
 

@@ -25,6 +25,7 @@ import http.client
 import json
 import multiprocessing
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -112,6 +113,7 @@ def get_rate(service: Service, job_id: str, clients: int = 2, seconds: float = 6
 
 
 def run_job(service: Service, tour: Path) -> dict:
+    cpu_before = service_cpu_s(service)
     start = time.perf_counter()
     _, job = post_tour(service, tour)
     while job["state"] not in ("succeeded", "failed"):
@@ -119,8 +121,12 @@ def run_job(service: Service, tour: Path) -> dict:
         job = service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
     assert job["state"] == "succeeded", job
     verify = job["stages"]["verify"]
+    seconds = time.perf_counter() - start
+    time.sleep(0.3)  # let the last task's bookkeeping finish before reading the CPU clock
     return {
-        "seconds": round(time.perf_counter() - start, 3),
+        "seconds": round(seconds, 3),
+        "cpu_s": round(service_cpu_s(service) - cpu_before, 3),
+        "stages_s": round(sum(s["seconds"] for s in job["stages"].values()), 3),
         "hypotheses": verify["count"],
         "verify_wall_s": verify.get("wall_seconds", verify["seconds"]),
         "verify_chunks": verify.get("chunks"),
@@ -130,24 +136,46 @@ def run_job(service: Service, tour: Path) -> dict:
     }
 
 
+def tree_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of a live process and its live descendants, from /proc."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / tick
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            for child in (task / "children").read_text().split():
+                total += tree_cpu_s(int(child))
+    except (OSError, IndexError, ValueError):
+        pass
+    return total
+
+
+def service_cpu_s(service: Service) -> float:
+    return tree_cpu_s(service.api.pid) + sum(tree_cpu_s(w.pid) for w in service.workers)
+
+
 def reconstruct_cli(tour: Path, folder: Path) -> dict:
     out = folder / "cli-out"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(
         [sys.executable, "-m", "pipeline.cli", "reconstruct", str(tour), "--out", str(out), "--quiet"],
         cwd=ROOT, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
     )  # fmt: skip
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     report = json.loads((out / "report.json").read_text())
     inside = sum(stage["seconds"] for stage in report["stages"].values())
-    return {"command_s": round(wall, 3), "stages_s": round(inside, 3)}
+    return {"command_s": round(wall, 3), "stages_s": round(inside, 3), "cpu_s": round(cpu, 3)}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tour", type=Path, help="tour directory (default: synthesize one)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "service.json")
-    parser.add_argument("--repeat", type=int, default=3, help="end-to-end runs per setting")
+    parser.add_argument("--repeat", type=int, default=5, help="end-to-end runs per setting")
     args = parser.parse_args()
     os.environ["OMP_NUM_THREADS"] = "1"
     folder = private_dir("bench")
@@ -196,6 +224,7 @@ def main() -> int:
         results["reconstruct"] = {
             "command_s": min(c["command_s"] for c in cli),
             "stages_s": min(c["stages_s"] for c in cli),
+            "cpu_s": min(c["cpu_s"] for c in cli),
             "runs_command_s": [c["command_s"] for c in cli],
         }
         results["service_1_worker"] = min(one, key=lambda r: r["seconds"])
@@ -212,6 +241,9 @@ def main() -> int:
 
         base = results["reconstruct"]["command_s"]
         results["end_to_end_vs_cli"] = round(results["service_1_worker"]["seconds"] / base - 1, 3)
+        results["cpu_vs_cli"] = round(
+            results["service_1_worker"]["cpu_s"] / results["reconstruct"]["cpu_s"] - 1, 3
+        )
         results["cpu_count"] = os.cpu_count()
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -19,6 +19,7 @@ from pydantic import TypeAdapter, ValidationError
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api import uploads
 from api.auth import Caller
@@ -164,9 +165,16 @@ async def create_job(
             f"the upload is {length} bytes, over the limit of {settings.max_upload_bytes} "
             "(PANOPLAN_MAX_UPLOAD_BYTES); send fewer or smaller images, or upload incrementally",
         )
-    form = await request.form(
-        max_files=settings.max_panos + settings.max_layouts + 2, max_fields=16
-    )
+    try:
+        form = await request.form(
+            max_files=settings.max_panos + settings.max_layouts + 2, max_fields=16
+        )
+    except StarletteHTTPException as error:
+        if "Too many files" in str(error.detail):
+            raise uploads.too_many_panos(settings, settings.max_panos + 1) from None
+        raise ApiError(
+            400, "bad_request", f"the multipart body cannot be read: {error.detail}"
+        ) from None
     try:
         options = parse_options(form.get("options"))
         webhook = parse_webhook(form.get("webhook"))
@@ -499,6 +507,7 @@ async def put_pano(
                 f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
             )
         await run_in_threadpool(uploads.atomic_write, target, data)
+        uploads.remember_sha256(target, digest)
     body = {
         "name": name,
         "bytes": len(data),
@@ -563,8 +572,10 @@ def list_panos(job: JobDep, settings: SettingsDep) -> dict:
     for path in sorted((tour / "panos").glob("*")):
         if path.name.startswith(".") or not path.is_file():
             continue
-        data = path.read_bytes()
-        panos.append({"name": path.name, "bytes": len(data), "sha256": uploads.sha256_hex(data)})
+        info = path.stat()
+        panos.append(
+            {"name": path.name, "bytes": info.st_size, "sha256": uploads.file_sha256(path)}
+        )
     layouts = []
     for path in [tour / uploads.ZIND_NAME, *sorted((tour / "horizon_net").glob("*.json"))]:
         if path.is_file():
@@ -602,6 +613,7 @@ def commit_job(
     if won != 1:
         raise ApiError(409, "wrong_state", "the job was committed already")
     flow.dispatch(settings, job.id)
+    _job_locks.pop(job.id, None)
     session.refresh(job)
     return _accepted(job, settings, 202)
 

@@ -226,12 +226,15 @@ def _zip(entries: list[tuple[str, bytes]], link: str | None = None) -> bytes:
         ([("panos/a.jpg", b"not an image")], None, 415, "unsupported_media_type", "neither JPEG"),
         ([(f"panos/p{i}.jpg", b"x") for i in range(12)], None, 413, "zip_too_many_entries", ""),
         ([("panos/big.jpg", b"\0" * 20000)], None, 413, "zip_too_large", "PANOPLAN_MAX_ZIP"),
+        ([("panos/big.jpg", b"\0" * 6000)], None, 413, "image_too_large", "MAX_IMAGE_BYTES"),
     ],
 )
 def test_unsafe_or_oversized_zips_are_refused(
     settings: Settings, entries, link, status, code, words
 ) -> None:
-    client = client_for(settings, max_zip_entries=10, max_zip_uncompressed_bytes=10000)
+    client = client_for(
+        settings, max_zip_entries=10, max_zip_uncompressed_bytes=10000, max_image_bytes=5000
+    )
     data = _zip(entries, link)
     answer = client.post(
         "/v1/jobs", files={"tour": ("t.zip", data, "application/zip")}, headers=auth()
@@ -349,6 +352,11 @@ def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Pa
         else:
             assert_error(answer, status, code, words)
         assert leftovers(settings) == [], (code, leftovers(settings))
+    # More parts than any job may have: refused while parsing, before any file is kept.
+    many = [("panos", (f"p{i}.jpg", small, "image/jpeg")) for i in range(6)]
+    answer = post(client_for(settings, max_panos=2, max_layouts=1), many)
+    assert_error(answer, 413, "too_many_panos", "PANOPLAN_MAX_PANOS")
+    assert leftovers(settings) == []
     answer = post(client_for(settings), tour_files(tour), {"layouts": "horizon_net"})
     assert_error(answer, 422, "missing_layouts", "pano_00.jpg")
     answer = client_for(settings).post(
