@@ -90,6 +90,8 @@ def tour_files(tour: Path) -> list[tuple[str, tuple[str, bytes, str]]]:
 
 
 def postgres_answers() -> bool:
+    if os.environ.get("PANOPLAN_TEST_NO_POSTGRES"):
+        return False  # run the suite on SQLite although PostgreSQL answers
     try:
         import psycopg2
 
