@@ -117,7 +117,7 @@ def run_job(service: Service, tour: Path) -> dict:
     start = time.perf_counter()
     _, job = post_tour(service, tour)
     while job["state"] not in ("succeeded", "failed"):
-        time.sleep(0.05)
+        time.sleep(0.1)  # a polling client; faster polls would take CPU from the worker
         job = service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
     assert job["state"] == "succeeded", job
     verify = job["stages"]["verify"]

@@ -327,3 +327,31 @@ def test_redis_restarted_mid_job_and_the_job_still_finishes(
         done = service.wait_state(job_id, ("succeeded", "failed"), 120)
         assert done["state"] == "succeeded", done
         validate_results(service.client, done, tour)
+
+
+def test_a_stage_past_its_soft_time_limit_fails_the_job(tmp_path: Path) -> None:
+    database = Database(tmp_path)
+    service = Service(
+        tmp_path / "svc",
+        None,  # the embedded broker: this test needs no Redis
+        database.url,
+        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="2",
+        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="4",
+        PANOPLAN_VISIBILITY_TIMEOUT_S="8",
+    )
+    try:
+        service.start_api()
+        service.start_worker(concurrency=1)
+        service.wait_ready(60)
+        tour = make_tour(tmp_path / "tour", n=2, bev=6.0)
+        job = submit(service, tour)
+        done = service.wait_state(job["id"], ("succeeded", "failed"), 30)
+        assert done["state"] == "failed"
+        assert done["error"]["code"] == "stage_timeout" and done["error"]["stage"] == "bev"
+        assert "PANOPLAN_STAGE_SOFT_TIME_LIMIT_S" in done["error"]["message"]
+        # The worker is still there for the next job.
+        quick = submit(service, make_tour(tmp_path / "quick", n=2))
+        assert service.wait_state(quick["id"], ("succeeded", "failed"), 30)["state"] == "succeeded"
+    finally:
+        service.stop()
+        database.drop()
