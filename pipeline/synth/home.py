@@ -51,10 +51,22 @@ class Room:
     ceiling_m: float
     floor_material: str
     cell: Polygon  # the wall-centreline cell (polygon grown by half a wall thickness)
+    #: ceiling rise per meter (world x, y); zero for a flat ceiling. ``ceiling_m`` is its lowest.
+    ceiling_slope: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     @property
     def shape(self) -> Polygon:
         return Polygon(self.polygon)
+
+    @property
+    def ceiling_plane(self) -> tuple[float, np.ndarray]:
+        """(z0, gradient): the ceiling height at world point p is z0 + gradient . p."""
+        low = float(np.min(self.polygon @ self.ceiling_slope))
+        return self.ceiling_m - low, self.ceiling_slope
+
+    def ceiling_at(self, points: np.ndarray) -> np.ndarray:
+        z0, gradient = self.ceiling_plane
+        return z0 + np.asarray(points) @ gradient
 
 
 @dataclass
@@ -730,7 +742,16 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
             ceiling = float(rng.uniform(2.6, 3.0))
         elif rng.random() < 0.2:
             ceiling = float(np.clip(base_ceiling + rng.uniform(-0.25, 0.3), 2.4, 3.0))
-        rooms.append(Room(k, label, clean_ring(inset), ceiling, _floor_material(rng, label), cell))
+        room = Room(k, label, clean_ring(inset), ceiling, _floor_material(rng, label), cell)
+        if label in ("living room", "bedroom", "dining room") and rng.random() < 0.15:
+            # a sloped ceiling, rising 0.4-1.0 m across the room
+            edges = np.roll(room.polygon, -1, axis=0) - room.polygon
+            longest = edges[int(np.argmax(np.linalg.norm(edges, axis=1)))]
+            direction = np.array([-longest[1], longest[0]]) / np.linalg.norm(longest)
+            direction *= rng.choice([-1.0, 1.0])
+            extent = float(np.ptp(room.polygon @ direction))
+            room.ceiling_slope = direction * rng.uniform(0.4, 1.0) / max(extent, 1.0)
+        rooms.append(room)
 
     occupancy = _Occupancy()
     wdos = _connect(rng, rooms, thickness, occupancy)

@@ -46,7 +46,8 @@ def draw_truth(
     distance = project.ray_distances(truth.polygon, theta)
     h = truth.camera_height_m
     floor_v = cv.elevation_to_row(-np.arctan2(h, distance))
-    ceil_v = cv.elevation_to_row(np.arctan2(truth.ceiling_m - h, distance))
+    wall = np.stack([distance * np.cos(theta), distance * np.sin(theta)], axis=1)
+    ceil_v = cv.elevation_to_row(np.arctan2(truth.ceiling_at(wall) - h, distance))
     half = writer.HN_HEIGHT
     _polyline(out, floor_v * half - 0.5, GT_FLOOR, 2)
     _polyline(out, ceil_v * half - 0.5, GT_CEILING, 1)

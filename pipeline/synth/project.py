@@ -48,6 +48,45 @@ def visible(polygon: np.ndarray, points: np.ndarray, tol: float = 1e-3) -> np.nd
     return ray_distances(polygon, theta) >= distance - tol * np.maximum(distance, 1.0)
 
 
+def visible_part(
+    polygon: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    samples: int = 128,
+    margin_rad: float = 3 * 2 * np.pi / 1024,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The longest stretch of a wall segment seen from the camera (a corner may hide the rest),
+    or None when less than a fifth of it is seen."""
+    t = np.linspace(0.0, 1.0, samples)
+    points = start[None, :] + t[:, None] * (end - start)[None, :]
+    seen = visible(polygon, points)
+    if seen.all():
+        return start, end
+    best, run_start, best_span = None, None, (0, -1)
+    for k, flag in enumerate(np.append(seen, False)):
+        if flag and run_start is None:
+            run_start = k
+        elif not flag and run_start is not None:
+            if k - 1 - run_start > best_span[1] - best_span[0]:
+                best_span = (run_start, k - 1)
+            run_start = None
+    if best_span[1] - best_span[0] < 0.2 * (samples - 1):
+        return best
+    # pull an end that a corner cuts off a little inwards: a reader that interpolates the
+    # per-column boundary must not land it on the occluding wall
+    azimuth = np.unwrap(np.arctan2(points[:, 1], points[:, 0]))
+    lo, hi = best_span
+    if lo > 0:
+        inside = np.abs(azimuth[lo : hi + 1] - azimuth[lo]) >= margin_rad
+        lo = lo + int(np.argmax(inside)) if inside.any() else hi
+    if hi < samples - 1:
+        inside = np.abs(azimuth[lo : hi + 1] - azimuth[hi]) >= margin_rad
+        hi = lo + int(np.nonzero(inside)[0][-1]) if inside.any() else lo
+    if hi - lo < 0.2 * (samples - 1):
+        return best
+    return points[lo], points[hi]
+
+
 def corners_uv(polygon: np.ndarray, camera_height_m: float) -> list[list[float]]:
     """Visible corners as HorizonNet writes them: [u, v_ceiling], [u, v_floor] pairs sorted by u.
 

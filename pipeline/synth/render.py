@@ -248,9 +248,10 @@ def trace(
     segment_s = np.zeros((height, width))
     region = np.full(width, start_region, dtype=np.int64)
     upper = tan_phi > 0
-    for halfrows, plane_of, plane_kind in (
-        (np.nonzero(upper)[0], scene.reg_ceil, CEILING),
-        (np.nonzero(~upper)[0], scene.reg_floor, FLOOR),
+    flat = np.zeros((len(scene.reg_floor), 2))
+    for halfrows, plane_of, grad_of, plane_kind in (
+        (np.nonzero(upper)[0], scene.reg_ceil, scene.reg_ceil_grad, CEILING),
+        (np.nonzero(~upper)[0], scene.reg_floor, flat, FLOOR),
     ):
         tp = tan_phi[halfrows][:, None]
         open_ = np.ones((len(halfrows), width), dtype=bool)
@@ -264,9 +265,12 @@ def trace(
             tk = layer_t[:, k]
             seg = order[:, k]
             reg = np.maximum(region, 0)
-            plane = plane_of[reg][None, :] - camera_z
+            # plane z = z0 + g . p met by z = camera_z + d tan(phi) along p = cam + d r
+            grad = grad_of[reg]
+            plane = (plane_of[reg] + grad @ wTi[:2] - camera_z)[None, :]
+            rise = (grad[:, 0] * r[:, 0] + grad[:, 1] * r[:, 1])[None, :]
             with np.errstate(divide="ignore", invalid="ignore"):
-                d_plane = plane / tp
+                d_plane = plane / (tp - rise)
             hit_plane = open_ & (d_plane >= 0) & (d_plane < tk[None, :])
             out_kind[hit_plane] = plane_kind
             out_index[hit_plane] = np.broadcast_to(reg[None, :], hit_plane.shape)[hit_plane]
@@ -442,7 +446,11 @@ def shade(
     m = hits.kind == CEILING
     reg = hits.index[m]
     room = scene.reg_room[reg]
-    pz[m] = scene.reg_ceil[reg]
+    pz[m] = (
+        scene.reg_ceil[reg]
+        + scene.reg_ceil_grad[reg, 0] * px[m]
+        + scene.reg_ceil_grad[reg, 1] * py[m]
+    )
     xm, ym = px[m], py[m]
     c = style.ceiling[room] * (0.97 + 0.04 * _value_noise(seed + 11, xm, ym, 0.5))[:, None]
     passage = scene.reg_kind[reg] == sc.PASSAGE
@@ -531,7 +539,11 @@ def shade(
     facing = nrm[:, 0] * hits.directions[col, 0] + nrm[:, 1] * hits.directions[col, 1]
     nrm[facing > 0] *= -1
     normal[m] = nrm
-    ceil = np.array([r.ceiling_m for r in home.rooms])[room]
+    ceil = (
+        scene.reg_ceil[room]
+        + scene.reg_ceil_grad[room, 0] * px[m]
+        + scene.reg_ceil_grad[room, 1] * py[m]
+    )
     wall_ao = 1.0 - 0.22 * np.exp(-z / 0.10) - 0.15 * np.exp(-np.maximum(ceil - z, 0) / 0.12)
     colour[m] *= np.clip(wall_ao, 0.5, 1.0)[:, None]
     room_of[m] = room

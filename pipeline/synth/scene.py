@@ -43,7 +43,8 @@ class Scene:
     win_hi: np.ndarray
     colour: np.ndarray  # (S, 3) own colour of leaves and boxes
     reg_floor: np.ndarray  # (G,) floor height of each region
-    reg_ceil: np.ndarray
+    reg_ceil: np.ndarray  # (G,) ceiling height at the world origin ...
+    reg_ceil_grad: np.ndarray  # (G, 2) ... and its gradient (sloped ceilings)
     reg_room: np.ndarray
     reg_kind: np.ndarray
     reg_colour: np.ndarray  # (G, 3) box tops
@@ -58,8 +59,10 @@ class _Builder:
         self.rows: list[tuple] = []
         self.regions: list[tuple] = []
 
-    def region(self, floor: float, ceil: float, room: int, kind: int, colour=(0, 0, 0)) -> int:
-        self.regions.append((floor, ceil, room, kind, colour))
+    def region(
+        self, floor: float, ceil: float, room: int, kind: int, colour=(0, 0, 0), grad=(0.0, 0.0)
+    ) -> int:
+        self.regions.append((floor, ceil, room, kind, colour, tuple(grad)))
         return len(self.regions) - 1
 
     def segment(
@@ -100,6 +103,7 @@ class _Builder:
             colour=np.array(cols[10], dtype=np.float64),
             reg_floor=np.array(regs[0], dtype=np.float64),
             reg_ceil=np.array(regs[1], dtype=np.float64),
+            reg_ceil_grad=np.array(regs[5], dtype=np.float64).reshape(-1, 2),
             reg_room=np.array(regs[2], dtype=np.int64),
             reg_kind=np.array(regs[3], dtype=np.int64),
             reg_colour=np.array(regs[4], dtype=np.float64),
@@ -110,7 +114,8 @@ def build_scene(home: Home, baseboard_m: np.ndarray, leaf_colour: tuple) -> Scen
     """Segments and regions of a home. Region k < len(rooms) is room k."""
     sb = _Builder()
     for room in home.rooms:
-        sb.region(0.0, room.ceiling_m, room.index, ROOM)
+        z0, gradient = room.ceiling_plane
+        sb.region(0.0, z0, room.index, ROOM, grad=gradient)
     passage_of: dict[int, int] = {}
     for k, w in enumerate(home.wdos):
         if not w.exterior:
@@ -225,7 +230,8 @@ def build_scene(home: Home, baseboard_m: np.ndarray, leaf_colour: tuple) -> Scen
 
     for box in home.boxes:
         room = home.rooms[box.room]
-        top = sb.region(box.height_m, room.ceiling_m, box.room, BOXTOP, box.colour)
+        z0, gradient = room.ceiling_plane
+        top = sb.region(box.height_m, z0, box.room, BOXTOP, box.colour, grad=gradient)
         for e in range(4):
             sb.segment(
                 box.corners[e],

@@ -7,9 +7,10 @@ Frame conversions are those of ``pipeline.conventions`` (``pano_to_zind_local``,
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from shapely.geometry import Polygon
 
 from pipeline import conventions as cv
 from pipeline.synth import project
@@ -38,8 +39,18 @@ class PanoTruth:
     polygon: np.ndarray  # (N, 2) room polygon, counter-clockwise
     wdos: list[PanoWdo]
     camera_height_m: float
-    ceiling_m: float
+    ceiling_m: float  # lowest point of the ceiling
     label: str
+    #: ceiling plane in the pano frame: height z0 + gradient . q at pano point q
+    ceiling_z0: float = 0.0
+    ceiling_gradient: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @property
+    def ceiling_flat(self) -> bool:
+        return not np.any(self.ceiling_gradient)
+
+    def ceiling_at(self, points: np.ndarray) -> np.ndarray:
+        return self.ceiling_z0 + np.asarray(points) @ self.ceiling_gradient
 
 
 def pano_truths(home: Home) -> list[PanoTruth]:
@@ -47,6 +58,9 @@ def pano_truths(home: Home) -> list[PanoTruth]:
     for spec in home.panos:
         iTw = cv.inverse(spec.wTi)
         room = home.rooms[spec.room]
+        # world p = R q + t: z0 + g.p = (z0 + g.t) + (R^T g).q
+        z0, gradient = room.ceiling_plane
+        rotation = cv.rotation_matrix(float(spec.wTi[2]))
         wdos = []
         for w, face in home.room_wdos(spec.room):
             a, b = cv.transform_points(iTw, face)
@@ -61,6 +75,8 @@ def pano_truths(home: Home) -> list[PanoTruth]:
                 home.camera_height_m,
                 room.ceiling_m,
                 room.label,
+                float(z0 + gradient @ spec.wTi[:2]),
+                rotation.T @ gradient,
             )
         )
     return out
@@ -94,10 +110,13 @@ def zind_data(home: Home, truths: list[PanoTruth], scale_meters_per_coordinate: 
             "is_inside": True,
             "floor_plan_transformation": transform,
             "is_primary": truth.room not in primary_done,
-            "is_ceiling_flat": True,
+            "is_ceiling_flat": truth.ceiling_flat,
             "label": truth.label,
             "camera_height": 1.0,
-            "ceiling_height": truth.ceiling_m / truth.camera_height_m,
+            # a sloped ceiling: its height over the room's centroid
+            "ceiling_height": float(
+                truth.ceiling_at(Polygon(truth.polygon).centroid.coords[0]) / truth.camera_height_m
+            ),
             "floor_number": 1,
             "image_path": f"panos/{truth.stem}.jpg",
             "layout_raw": layout,
@@ -127,8 +146,9 @@ def exact_prediction(truth: PanoTruth) -> Prediction:
     rows = project.boundary_rows(truth.polygon, h, HN_WIDTH, HN_HEIGHT)
     features: dict[str, list[list[float]]] = {"window": [], "door": [], "opening": []}
     for w in truth.wdos:
-        if project.visible(truth.polygon, 0.5 * (w.start + w.end))[0]:
-            features[w.kind].append(list(project.wdo_extent(w.start, w.end)))
+        seen = project.visible_part(truth.polygon, w.start, w.end)
+        if seen is not None:
+            features[w.kind].append(list(project.wdo_extent(*seen)))
     return Prediction(rows, np.full(HN_WIDTH, 1.0), project.corners_uv(truth.polygon, h), features)
 
 

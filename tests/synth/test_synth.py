@@ -128,7 +128,8 @@ def test_loader_returns_exact_ground_truth(small_tour):
         layout = tour.layouts[truth.stem]
         # ZInD lists vertices in the opposite order (its frame is mirrored)
         assert _cyclic_equal(layout.polygon, truth.polygon[::-1], 1e-6)
-        assert layout.ceiling_height_m == pytest.approx(truth.ceiling_m, abs=1e-6)
+        centroid = Polygon(truth.polygon).centroid.coords[0]
+        assert layout.ceiling_height_m == pytest.approx(truth.ceiling_at(centroid), abs=1e-6)
         got = sorted((w.kind, *np.round(np.sort(np.r_[w.start, w.end]), 6)) for w in layout.wdos)
         want = sorted((w.kind, *np.round(np.sort(np.r_[w.start, w.end]), 6)) for w in truth.wdos)
         assert got == want
@@ -156,18 +157,17 @@ def test_horizon_net_files_are_the_projected_truth(small_tour):
         got = np.hypot(layout.polygon[:, 0], layout.polygon[:, 1])
         assert np.max(np.abs(got / expected - 1)) < 1e-3
         visible = [
-            w for w in truth.wdos if project.visible(truth.polygon, (w.start + w.end) / 2)[0]
+            w for w in truth.wdos if project.visible_part(truth.polygon, w.start, w.end) is not None
         ]
         assert sorted(w.kind for w in layout.wdos) == sorted(w.kind for w in visible)
-        for w in layout.wdos:  # ends land on the true ones (within the per-column sampling)
+        for w in layout.wdos:  # the seen part of a true object: its ends lie on the true segment
             best = min(
-                min(
-                    np.linalg.norm(t.start - w.start) + np.linalg.norm(t.end - w.end),
-                    np.linalg.norm(t.start - w.end) + np.linalg.norm(t.end - w.start),
-                )
+                LineString([t.start, t.end]).distance(Point(*w.start))
+                + LineString([t.start, t.end]).distance(Point(*w.end))
                 for t in visible
+                if t.kind == w.kind
             )
-            assert best < 0.05
+            assert best < 0.02
 
 
 def test_rendered_boundary_agrees_with_ground_truth():
@@ -260,3 +260,24 @@ def test_cli_writes_tour_and_preview(tmp_path, capsys):
     )
     assert "3 rooms" in capsys.readouterr().out
     assert synth_main(["synth", "--seed", "2", "--rooms", "0", "--out", str(out)]) == 2
+
+
+def test_sloped_ceiling_is_rendered_where_the_plane_says():
+    home = next(
+        h
+        for h in (generate_home(seed, GenOptions(rooms=7)) for seed in range(40))
+        if any(np.any(r.ceiling_slope) for r in h.rooms)
+    )
+    k = next(i for i, p in enumerate(home.panos) if np.any(home.rooms[p.room].ceiling_slope))
+    spec, room = home.panos[k], home.rooms[home.panos[k].room]
+    style = render.make_style(home)
+    scene = build_scene(home, style.baseboard_m, style.leaf_colour)
+    hits = render.trace(scene, spec.wTi, home.camera_height_m, spec.room, 512, 256)
+    own = (hits.kind == render.CEILING) & (hits.index == spec.room)
+    rows, cols = np.nonzero(own)
+    d = hits.distance[rows, cols]
+    points = spec.wTi[:2] + d[:, None] * hits.directions[cols]
+    tan_phi = np.tan(cv.row_to_elevation((rows + 0.5) / 256))
+    z = home.camera_height_m + d * tan_phi  # where the ray is ...
+    assert np.allclose(z, room.ceiling_at(points), atol=1e-6)  # ... is on the sloped plane
+    assert np.ptp(z) > 0.2
