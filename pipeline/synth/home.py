@@ -584,7 +584,8 @@ def _boxes(
         shape = room.shape
         ring = room.polygon
         placed: list[Polygon] = []
-        for _ in range(int(rng.integers(1, 5))):
+        kitchen = room.label == "kitchen"
+        for _ in range(int(rng.integers(3, 7)) if kitchen else int(rng.integers(1, 5))):
             k = int(rng.integers(len(ring)))
             a, b = ring[k], ring[(k + 1) % len(ring)]
             length = float(np.linalg.norm(b - a))
@@ -592,8 +593,8 @@ def _boxes(
                 continue
             d = (b - a) / length
             inward = np.array([-d[1], d[0]])
-            width = rng.uniform(0.5, min(2.0, length - 0.2))
-            depth = rng.uniform(0.4, 0.9)
+            width = rng.uniform(0.5, min(3.0 if kitchen else 2.0, length - 0.2))
+            depth = rng.uniform(0.55, 0.65) if kitchen else rng.uniform(0.4, 0.9)
             start = rng.uniform(0.05, length - 0.05 - width)
             p0 = a + d * start + inward * 0.03
             corners = np.array(
@@ -607,8 +608,14 @@ def _boxes(
             if any(poly.distance(o) < 0.1 for o in placed):
                 continue
             placed.append(poly)
-            height = rng.uniform(0.4, min(1.0, camera_height - 0.2))
-            colour = tuple(float(c) for c in rng.uniform(0.15, 0.7, 3))
+            if kitchen:  # counters: cabinet fronts in one of a few finishes
+                height = 0.9
+                colour = [(0.85, 0.85, 0.83), (0.55, 0.33, 0.15), (0.35, 0.36, 0.38)][
+                    int(rng.integers(3))
+                ]
+            else:
+                height = rng.uniform(0.4, min(1.0, camera_height - 0.2))
+                colour = tuple(float(c) for c in rng.uniform(0.15, 0.7, 3))
             boxes.append(Box(room.index, corners, float(height), colour))
     return boxes
 

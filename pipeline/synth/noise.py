@@ -161,7 +161,8 @@ def _noisy_features(
 ) -> dict[str, list[list[float]]]:
     detections: list[tuple[str, tuple[float, float]]] = []
     for w in truth.wdos:
-        if not project.visible(truth.polygon, 0.5 * (w.start + w.end))[0]:
+        seen = project.visible_part(truth.polygon, w.start, w.end)
+        if seen is None:
             continue
         if rng.random() < P_MISS[w.kind] * level:
             continue
@@ -169,7 +170,7 @@ def _noisy_features(
         other, p = P_RELABEL[kind]
         if rng.random() < p * level:
             kind = other
-        extent = _jitter_extent(rng, project.wdo_extent(w.start, w.end), level)
+        extent = _jitter_extent(rng, project.wdo_extent(*seen), level)
         if rng.random() < P_SPLIT * level:
             u0, u1 = extent
             span = (u1 - u0) % 1.0
