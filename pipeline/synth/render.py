@@ -240,6 +240,11 @@ def trace(
     # the region beyond each crossing: the segment's right side when the ray crosses from left
     crosses_to_right = np.take_along_axis(denom, order, axis=1) > 0  # r x d > 0: d x r < 0
     beyond = np.where(crosses_to_right, scene.right[order], scene.left[order])
+    # for corner shading: the next crossing that reaches the ceiling (walls, lintels), at or
+    # after each layer (boxes and door leaves do not)
+    reaches_top = np.isposinf(scene.z_hi[order]) & np.isfinite(layer_t)
+    next_top = np.where(reaches_top, layer_t, np.inf)
+    next_top = np.minimum.accumulate(next_top[:, ::-1], axis=1)[:, ::-1]
 
     kind = np.full((height, width), -1, dtype=np.int8)
     index = np.zeros((height, width), dtype=np.int64)
@@ -275,7 +280,8 @@ def trace(
             out_kind[hit_plane] = plane_kind
             out_index[hit_plane] = np.broadcast_to(reg[None, :], hit_plane.shape)[hit_plane]
             out_dist[hit_plane] = d_plane[hit_plane]
-            out_next[hit_plane] = np.broadcast_to(tk[None, :], hit_plane.shape)[hit_plane]
+            ends = next_top[:, k] if plane_kind == CEILING else tk
+            out_next[hit_plane] = np.broadcast_to(ends[None, :], hit_plane.shape)[hit_plane]
             open_ &= ~hit_plane
             finite = np.isfinite(tk)
             z = camera_z + tk[None, :] * tp

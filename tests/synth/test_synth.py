@@ -281,3 +281,20 @@ def test_sloped_ceiling_is_rendered_where_the_plane_says():
     z = home.camera_height_m + d * tan_phi  # where the ray is ...
     assert np.allclose(z, room.ceiling_at(points), atol=1e-6)  # ... is on the sloped plane
     assert np.ptp(z) > 0.2
+
+
+def test_extent_iou_handles_the_seam():
+    from pipeline.synth.metrics import WdoScore, extent_iou
+
+    assert extent_iou((0.1, 0.2), (0.1, 0.2)) == pytest.approx(1.0)
+    assert extent_iou((0.1, 0.2), (0.15, 0.25)) == pytest.approx(1 / 3)
+    assert extent_iou((0.98, 0.02), (0.99, 0.03)) == pytest.approx(0.03 / 0.05)  # wraps
+    assert extent_iou((0.1, 0.2), (0.5, 0.6)) == 0.0
+    score = WdoScore()
+    score.add({"door": [(0.1, 0.2), (0.5, 0.6)]}, {"door": [(0.11, 0.21)], "window": [(0.3, 0.4)]})
+    assert (score.by_kind["door"].tp, score.by_kind["door"].fp, score.by_kind["door"].fn) == (
+        1,
+        1,
+        0,
+    )
+    assert score.by_kind["window"].fn == 1 and score.by_kind["window"].f1 == 0.0
