@@ -85,6 +85,7 @@ def main() -> int:
     parser.add_argument("--homes", type=int, default=40)
     parser.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.5, 1.0, 1.5])
     parser.add_argument("--benchmark", type=Path, default=BENCHMARK)
+    parser.add_argument("--seed0", type=int, default=1000, help="first home seed")
     args = parser.parse_args()
     line = real(args.benchmark)
     print(line or f"real HorizonNet: {args.benchmark} is absent; only synthetic figures follow")
@@ -92,7 +93,7 @@ def main() -> int:
         f"{'target (issue 3)':<22}             IoU mean 0.785 median 0.914  F1@0.7: doors 0.79  windows 0.64  openings 0.59"
     )
     for level in args.levels:
-        print(synthetic(level, args.homes))
+        print(synthetic(level, args.homes, args.seed0))
     return 0
 
 

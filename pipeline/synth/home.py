@@ -275,22 +275,35 @@ def _labels(rng: np.random.Generator, cells: list[Polygon]) -> list[str]:
     )
     labels = ["bedroom"] * n
     order = list(np.argsort(-areas))
+
+    def shared(i: int, j: int) -> float:
+        return cells[i].boundary.intersection(cells[j].buffer(1e-5)).length
+
+    def neighbours_by_size(of: set[int]) -> list[int]:
+        # free cells sharing at least 1.5 m of wall with one of ``of``, largest first
+        return [k for k in order if k not in taken and any(shared(k, o) >= 1.5 for o in of)]
+
     labels[order[0]] = "living room"
     taken = {order[0]}
+    # the public rooms cluster around the living room, so that they can open onto each other
     if n >= 4:
-        labels[order[1]] = "kitchen"
-        taken.add(order[1])
-    if n >= 8 and rng.random() < 0.5:
-        labels[order[2]] = "garage"
-        taken.add(order[2])
-    if n >= 7 and rng.random() < 0.6:
-        k = order[3] if order[2] in taken else order[2]
-        labels[k] = "dining room"
+        k = (neighbours_by_size(taken) or [o for o in order if o not in taken])[0]
+        labels[k] = "kitchen"
         taken.add(k)
-    rest = [k for k in np.argsort(-elong) if k not in taken]
-    if n >= 5 and rest and elong[rest[0]] > 1.2:
-        labels[rest[0]] = "hallway"
-        taken.add(rest[0])
+    if n >= 6 and rng.random() < 0.7:
+        near = neighbours_by_size(set(taken))
+        if near:
+            labels[near[0]] = "dining room"
+            taken.add(near[0])
+    if n >= 8 and rng.random() < 0.5:
+        k = next(o for o in order if o not in taken)
+        labels[k] = "garage"
+        taken.add(k)
+    for _ in range(1 if n < 10 else 2):
+        rest = [k for k in np.argsort(-elong) if k not in taken]
+        if n >= 5 and rest and elong[rest[0]] > 1.2:
+            labels[rest[0]] = "hallway"
+            taken.add(rest[0])
     small = [k for k in np.argsort(areas) if k not in taken]
     n_closets = max(0, round(n * 0.12))
     n_baths = max(1, round(n * 0.18)) if n >= 3 else 0
@@ -519,7 +532,11 @@ def _connect(
         return c
 
     def kind_for(i: int, j: int) -> str:
-        if rooms[i].label in PUBLIC_TYPES and rooms[j].label in PUBLIC_TYPES and rng.random() < 0.7:
+        if (
+            rooms[i].label in PUBLIC_TYPES
+            and rooms[j].label in PUBLIC_TYPES
+            and rng.random() < 0.85
+        ):
             return "opening"
         return "door"
 
@@ -563,7 +580,8 @@ def _connect(
     for (i, j), _c in sorted(edges.items(), key=lambda item: item[1]):
         if rooms[i].label == "closet" or rooms[j].label == "closet":
             continue
-        if rng.random() < 0.2:
+        public = rooms[i].label in PUBLIC_TYPES and rooms[j].label in PUBLIC_TYPES
+        if rng.random() < (0.6 if public else 0.15):
             wdo = _place_passage(
                 rng, kind_for(i, j), i, j, shared[(i, j)][0], rooms, thickness, occupancy
             )

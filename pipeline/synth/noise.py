@@ -30,13 +30,13 @@ from pipeline.synth.home import Home, clean_ring
 W, H = writer.HN_WIDTH, writer.HN_HEIGHT
 
 # rates at level 1 (per pano, per corner or per object)
-P_GROSS = 0.15
+P_GROSS = 0.12
 P_CORNER_MISSED = 0.035
-CORNER_SIGMA_REL = 0.013  # corner displacement, fraction of its distance
+CORNER_SIGMA_REL = 0.015  # corner displacement, fraction of its distance
 SCALE_SIGMA = 0.022
-P_SEE_THROUGH_OPENING = 0.5
+P_SEE_THROUGH_OPENING = 0.35
 JITTER_PX = 0.8
-P_MISS = {"door": 0.14, "window": 0.35, "opening": 0.22}
+P_MISS = {"door": 0.14, "window": 0.27, "opening": 0.31}
 P_RELABEL = {"door": ("opening", 0.04), "opening": ("door", 0.10), "window": ("door", 0.02)}
 P_SPLIT = 0.04
 P_MERGE = 0.5

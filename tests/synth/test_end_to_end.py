@@ -25,9 +25,9 @@ CASES = [(0, 4), (1, 5), (2, 6), (3, 7), (4, 8), (5, 9), (6, 5), (7, 6)]
 _AXIS = "hypotheses.dominant_axis: angled walls bias the axis correction (1-9 deg)"
 _WALL = "and 0.19-0.20 m walls vs the assumed 0.12 m cost 5-9 cm per door hop (IoU < 0.95)"
 KNOWN: dict[int, str] = {
-    0: _AXIS,
+    0: f"{_AXIS}, {_WALL}",
     1: _AXIS,
-    4: f"{_AXIS}, {_WALL}",
+    4: _AXIS,
     5: _AXIS,
     6: f"{_AXIS}, {_WALL}",
     7: _AXIS,
