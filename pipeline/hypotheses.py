@@ -25,11 +25,13 @@ from pipeline.data import RoomLayout
 WIDTH_RATIO_RANGE = (0.65, 1.0)
 MAX_AXIS_CORRECTION_RAD = np.deg2rad(15.0)
 AXIS_KAPPA = 20.0
-#: Across a wall (rotation case 180) the two rooms' W/D/O lie on opposite faces of
+AXIS_REFINE_RAD = np.deg2rad(4.0)
+#: Across a wall (rotation case 180) the two rooms' doors lie on opposite faces of
 #: the wall. Annotated layouts trace wall faces, so b is pushed back by a typical
-#: interior wall (2x4 studs and drywall, about 0.12 m). Predicted layouts carry
-#: their own boundary bias, so they get no offset.
-WALL_THICKNESS_M = {"gt": 0.12}
+#: interior wall (2x4 studs and drywall, about 0.12 m). Openings are often no wall
+#: at all (one open space split into partial rooms) and predicted layouts carry
+#: their own boundary bias, so those get no offset.
+WALL_THICKNESS_M = {("gt", "door"): 0.12}
 
 
 @dataclass
@@ -44,75 +46,68 @@ class Hypotheses:
     wdo_b: np.ndarray
     rotation_case: np.ndarray  # (n,) 0 or 180
     aTb: np.ndarray  # (n, 3)
+    wdo_angle_b: np.ndarray  # (n,) direction of b's W/D/O (start -> end) in b's frame, radians
+    wdo_range: np.ndarray  # (n,) RMS distance of the two matched W/D/O from their cameras, m
+
+    ROWS = (
+        "pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "aTb", "wdo_angle_b",
+        "wdo_range",
+    )  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.pano_a)
 
     def subset(self, index: np.ndarray) -> Hypotheses:
+        return Hypotheses(self.pano_ids, *(getattr(self, name)[index] for name in self.ROWS))
+
+    @staticmethod
+    def empty(pano_ids: list[str]) -> Hypotheses:
+        int_rows = [np.zeros(0, int)] * 2
         return Hypotheses(
-            self.pano_ids,
-            self.pano_a[index],
-            self.pano_b[index],
-            self.wdo_type[index],
-            self.wdo_a[index],
-            self.wdo_b[index],
-            self.rotation_case[index],
-            self.aTb[index],
+            pano_ids,
+            *int_rows,
+            np.zeros(0, "<U7"),
+            *int_rows,
+            np.zeros(0, int),
+            np.zeros((0, 3)),
+            np.zeros(0),
+            np.zeros(0),
         )
 
     @staticmethod
     def concatenate(parts: list[Hypotheses], pano_ids: list[str]) -> Hypotheses:
         if not parts:
-            return Hypotheses(
-                pano_ids,
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros(0, dtype="<U7"),
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros(0, int),
-                np.zeros((0, 3)),
-            )
+            return Hypotheses.empty(pano_ids)
         return Hypotheses(
             pano_ids,
-            *(
-                np.concatenate([getattr(p, name) for p in parts])
-                for name in (
-                    "pano_a",
-                    "pano_b",
-                    "wdo_type",
-                    "wdo_a",
-                    "wdo_b",
-                    "rotation_case",
-                    "aTb",
-                )
-            ),
+            *(np.concatenate([getattr(p, name) for p in parts]) for name in Hypotheses.ROWS),
         )
 
 
 def dominant_axis(polygon: np.ndarray, weights: np.ndarray | None = None, step: int = 8) -> float:
     """The layout's dominant wall direction modulo 90 degrees (radians in [-pi/4, pi/4)).
 
-    The mode (not the mean: noisy boundaries bias a mean) of the directions of
-    chords spanning ``step`` vertices, each weighted by its length and
-    confidence, folded modulo 90 degrees with a von Mises kernel. Annotated
-    polygons have few, exact edges: for them the weighted circular mean is used.
+    The mode, not the mean (an angled wall or a noisy boundary biases a mean), of
+    the directions of chords spanning ``step`` vertices (edges, for annotated
+    polygons with few vertices), each weighted by its length and confidence,
+    folded modulo 90 degrees with a von Mises kernel; then refined to the
+    weighted circular mean of the chords within a few degrees of that mode.
     """
-    sparse = len(polygon) < 4 * step
-    step = 1 if sparse else step
+    step = 1 if len(polygon) < 4 * step else step
     chords = np.roll(polygon, -step, axis=0) - polygon
     weight = np.hypot(chords[:, 0], chords[:, 1])
     if weights is not None:
         weight = weight * np.minimum(weights, np.roll(weights, -step))
     angles = np.arctan2(chords[:, 1], chords[:, 0])
-    if sparse:  # few exact edges: their weighted circular mean is best
-        return float(np.angle(np.sum(weight * np.exp(4j * angles))) / 4.0)
-    grid = np.deg2rad(np.arange(-45.0, 45.0, 0.05))
+    grid = np.deg2rad(np.arange(-45.0, 45.0, 0.25))
     density = (
         weight[None, :]
         * np.exp(AXIS_KAPPA * (np.cos(4.0 * (angles[None, :] - grid[:, None])) - 1.0))
     ).sum(1)
-    return float(grid[np.argmax(density)])
+    mode = grid[np.argmax(density)]
+    near = np.abs(_wrap_quarter(angles - mode)) < AXIS_REFINE_RAD
+    refined = mode + np.angle(np.sum(weight[near] * np.exp(4j * (angles[near] - mode)))) / 4.0
+    return float(_wrap_quarter(refined))
 
 
 def _wrap_quarter(angle: np.ndarray) -> np.ndarray:
@@ -166,12 +161,15 @@ def pair_hypotheses(
         [c * centre_b[:, 0] - s * centre_b[:, 1], s * centre_b[:, 0] + c * centre_b[:, 1]], 1
     )
     # b's W/D/O centre sits on the far face of the wall for case 180: outwards from a.
-    thickness = (
-        WALL_THICKNESS_M.get(layout_a.source, 0.0) if layout_a.source == layout_b.source else 0.0
+    same_source = layout_a.source == layout_b.source
+    thickness = np.array(
+        [WALL_THICKNESS_M.get((layout_a.source, k), 0.0) if same_source else 0.0 for k in kinds]
     )
     length_a = np.maximum(np.linalg.norm(dir_a, axis=1, keepdims=True), 1e-9)
     outward_a = np.column_stack([dir_a[:, 1], -dir_a[:, 0]]) / length_a
-    translation = centre_a - rotated_b + np.where(case[:, None] == 180, thickness * outward_a, 0.0)
+    translation = (
+        centre_a - rotated_b + np.where(case[:, None] == 180, thickness[:, None] * outward_a, 0.0)
+    )
     n = len(rows)
     return Hypotheses(
         [],
@@ -182,6 +180,8 @@ def pair_hypotheses(
         wdo_b,
         case,
         np.column_stack([translation, yaw]),
+        np.arctan2(dir_b[:, 1], dir_b[:, 0]),
+        np.sqrt(0.5 * (np.sum(centre_a**2, axis=1) + np.sum(centre_b**2, axis=1))),
     )
 
 
