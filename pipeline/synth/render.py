@@ -50,6 +50,7 @@ class Style:
     seed: int
     sky_dir: np.ndarray  # (2,) where most daylight comes from: walls facing it are brighter
     sky_strength: float
+    ceiling_texture: float  # amplitude of a popcorn / orange-peel ceiling finish (0: smooth)
     sun_dir: np.ndarray | None  # (3,) direction sunlight travels, None on an overcast day
     sun_patches: list[tuple[int, np.ndarray]]  # (room, (4, 2) floor quad lit through a window)
 
@@ -58,11 +59,25 @@ def make_style(home: Home) -> Style:
     rng = np.random.default_rng([home.seed, 7])
     n = len(home.rooms)
     # mostly off-white paint, some rooms tinted, like real listings
+    # listing-photo walls: white, off-white, beige, greige, light grey, pale yellow, blue-grey
+    wall_palette = np.array(
+        [
+            [0.82, 0.82, 0.80],
+            [0.80, 0.78, 0.72],
+            [0.76, 0.70, 0.60],
+            [0.72, 0.70, 0.66],
+            [0.70, 0.71, 0.72],
+            [0.80, 0.76, 0.60],
+            [0.66, 0.70, 0.74],
+        ]
+    )
+    home_paint = wall_palette[int(rng.integers(4))]  # most rooms share the home's colour
     paint = np.empty((n, 3))
     for k in range(n):
-        base = rng.uniform(0.70, 0.86)
-        tint = rng.normal(0.0, 0.02, 3) if rng.random() < 0.7 else rng.normal(0.0, 0.07, 3)
-        paint[k] = np.clip(base + tint + np.array([0.01, 0.0, -0.03]), 0.2, 0.95)
+        base = (
+            home_paint if rng.random() < 0.7 else wall_palette[int(rng.integers(len(wall_palette)))]
+        )
+        paint[k] = np.clip(base * rng.uniform(0.92, 1.05) + rng.normal(0.0, 0.008, 3), 0.2, 0.95)
     wood_trim = rng.random() < 0.35
     trim = np.empty((n, 3))
     for k in range(n):
@@ -77,16 +92,30 @@ def make_style(home: Home) -> Style:
     for k, kind in enumerate(floor_kind):
         name = FLOOR_MATERIALS[kind]
         if name == "wood":
-            tone = rng.uniform(0.25, 0.75)
-            floor_colour[k] = np.array([0.55, 0.36, 0.20]) * tone + rng.normal(0, 0.02, 3) + 0.05
+            # oak, honey, walnut, grey laminate, dark espresso
+            palette = np.array(
+                [
+                    [0.52, 0.38, 0.24],
+                    [0.60, 0.42, 0.22],
+                    [0.36, 0.24, 0.15],
+                    [0.45, 0.43, 0.40],
+                    [0.24, 0.17, 0.12],
+                ]
+            )
+            floor_colour[k] = palette[int(rng.integers(len(palette)))] * rng.uniform(0.8, 1.1)
+            floor_colour[k] += rng.normal(0, 0.015, 3)
             floor_colour2[k] = floor_colour[k] * 0.72
         elif name == "tile":
             tone = rng.uniform(0.45, 0.85)
             floor_colour[k] = np.array([0.85, 0.80, 0.72]) * tone + rng.normal(0, 0.03, 3)
             floor_colour2[k] = np.full(3, rng.uniform(0.3, 0.6))
         elif name == "carpet":
-            tone = rng.uniform(0.35, 0.65)
-            floor_colour[k] = np.array([0.62, 0.58, 0.54]) * tone + rng.normal(0, 0.03, 3)
+            # beige, grey, brown, blue-grey
+            palette = np.array(
+                [[0.50, 0.45, 0.38], [0.42, 0.41, 0.40], [0.38, 0.31, 0.25], [0.36, 0.38, 0.41]]
+            )
+            floor_colour[k] = palette[int(rng.integers(len(palette)))] * rng.uniform(0.8, 1.15)
+            floor_colour[k] += rng.normal(0, 0.01, 3)
             floor_colour2[k] = floor_colour[k] * 1.25
         else:
             floor_colour[k] = np.full(3, rng.uniform(0.40, 0.55)) + rng.normal(0, 0.01, 3)
@@ -150,7 +179,8 @@ def make_style(home: Home) -> Style:
         leaf_colour=tuple(float(c) for c in leaf),
         seed=int(home.seed),
         sky_dir=np.array([math.cos(sky), math.sin(sky)]),
-        sky_strength=float(rng.uniform(0.05, 0.2)),
+        sky_strength=float(rng.uniform(0.08, 0.28)),
+        ceiling_texture=float(rng.choice([0.0, 0.05, 0.09])),
         sun_dir=sun_dir,
         sun_patches=patches,
     )
@@ -458,7 +488,17 @@ def shade(
         + scene.reg_ceil_grad[reg, 1] * py[m]
     )
     xm, ym = px[m], py[m]
-    c = style.ceiling[room] * (0.97 + 0.04 * _value_noise(seed + 11, xm, ym, 0.5))[:, None]
+    popcorn = _hash(
+        seed + 15, np.floor(xm / 0.008).astype(np.int64), np.floor(ym / 0.008).astype(np.int64)
+    )
+    c = (
+        style.ceiling[room]
+        * (
+            0.97
+            + 0.04 * _value_noise(seed + 11, xm, ym, 0.5)
+            + style.ceiling_texture * (popcorn - 0.5)
+        )[:, None]
+    )
     passage = scene.reg_kind[reg] == sc.PASSAGE
     c[passage] = style.trim[room[passage]]
     gap = np.maximum(hits.next_distance[m] - hits.distance[m], 0.0)
@@ -624,8 +664,8 @@ def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool
     H, W, _ = radiance.shape
     img = radiance
     if photometric:
-        exposure = float(np.exp(rng.normal(-0.40, 0.18)))
-        balance = np.array([rng.normal(1.0, 0.04), 1.0, rng.normal(1.0, 0.05)])
+        exposure = float(np.exp(rng.normal(-0.50, 0.20)))
+        balance = np.array([rng.normal(1.0, 0.03), 1.0, rng.normal(1.0, 0.035)])
         u = (np.arange(W) + 0.5) / W
         v = (np.arange(H) + 0.5) / H
         # two-lens 360 camera: fall-off away from both lens axes (u = 0.25 and 0.75)
@@ -641,6 +681,7 @@ def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool
     img = 1.0 - np.exp(-1.6 * img)
     img = img / (1.0 - math.exp(-1.6))
     img = np.clip(img, 0, 1) ** (1 / 2.2)
+    img = img + 0.12 * img * (1 - img) * (2 * img - 1)  # mild S-curve, like a camera's tone curve
     if photometric:
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
         img = img + rng.normal(0.0, rng.uniform(0.006, 0.016), img.shape).astype(np.float32)
