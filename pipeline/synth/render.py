@@ -572,10 +572,27 @@ def shade(
         sky = zz > camera_z - 0.2 + 0.6 * _value_noise(seed + 13, along * 3, zz, 0.5)
         outside = np.where(sky[:, None], np.array([0.9, 0.95, 1.0]), np.array([0.45, 0.55, 0.35]))
         outside = outside * (0.6 + 0.8 * _value_noise(seed + 14, along, zz, 0.12))[:, None]
-        cc = np.where(frame[:, None], np.array([0.88, 0.88, 0.86]), outside)
-        c[sel] = cc
+        # window frames in the room's trim; some windows have their blinds down
+        cc = np.where(frame[:, None], style.trim[room[sel]], outside)
         e = np.where(frame, 0.0, np.where(sky, 1.9, 0.7))
+        is_window = scene.trim_z[ss] >= 0  # exterior doors carry trim_z = -1
+        blinds = is_window & (_hash(seed + 16, ss) < 0.35) & ~frame
+        slat = np.mod((zz - scene.win_lo[ss]) / 0.05, 1.0)
+        cc[blinds] = np.array([0.86, 0.85, 0.82]) * (0.8 + 0.25 * (slat[blinds] < 0.8))[:, None]
+        e[blinds] = 0.35
+        c[sel] = cc
         em[sel] = e
+    # wall outlets: a small white plate every few meters, 0.3 m above the floor
+    plain = (mat == sc.WALL) & (z > 0.28) & (z < 0.41)
+    if plain.any():
+        ss = seg[plain]
+        length = np.linalg.norm(scene.b[ss] - scene.a[ss], axis=1)
+        along = hits.segment_s[m][plain] * length
+        spot = (0.3 + _hash(seed + 17, ss) * 2.5) % np.maximum(length, 1e-3)
+        plate = (np.abs(along - spot) < 0.035) & (length > 1.2) & (np.abs(z[plain] - 0.345) < 0.055)
+        cc = c[plain]
+        cc[plate] = np.array([0.9, 0.9, 0.88])
+        c[plain] = cc
     colour[m] = c
     emissive[m] = em
     seg_d = scene.b[seg] - scene.a[seg]
