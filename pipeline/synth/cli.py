@@ -37,7 +37,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, required=True, help="same seed and options, same bytes")
     parser.add_argument("--out", type=Path, required=True, metavar="TOUR_DIR")
     parser.add_argument(
-        "--rooms", type=int, default=6, help=f"rooms on the floor (1..{MAX_ROOMS}; default 6)"
+        "--rooms", type=int, default=6, help=f"rooms on the floor (2..{MAX_ROOMS}; default 6)"
     )
     parser.add_argument(
         "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"

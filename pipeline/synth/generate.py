@@ -31,8 +31,8 @@ class SynthOptions:
     jpeg_quality: int | None = None  # None: drawn per pano
 
     def check(self) -> None:
-        if not 1 <= self.rooms <= MAX_ROOMS:
-            raise ValueError(f"rooms: {self.rooms} is outside 1..{MAX_ROOMS}")
+        if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
+            raise ValueError(f"rooms: {self.rooms} is outside 2..{MAX_ROOMS}")
         lo, hi = self.panos_per_room
         if not 1 <= lo <= hi <= 12:
             raise ValueError(f"panos per room: {lo}-{hi} must satisfy 1 <= MIN <= MAX <= 12")
