@@ -593,7 +593,7 @@ def _connect(
 def _boxes(
     rng: np.random.Generator, rooms: list[Room], wdos: list[Wdo], camera_height: float
 ) -> list[Box]:
-    keep_clear = [LineString(f) for w in wdos for f in w.faces.values()]
+    keep_clear = [LineString(f) for w in wdos for f in w.faces.values() if w.bottom_m < 0.8]
     keep_clear += [LineString(w.leaf) for w in wdos if w.leaf is not None]
     boxes: list[Box] = []
     for room in rooms:
@@ -603,7 +603,10 @@ def _boxes(
         ring = room.polygon
         placed: list[Polygon] = []
         kitchen = room.label == "kitchen"
-        for _ in range(int(rng.integers(3, 7)) if kitchen else int(rng.integers(1, 5))):
+        wanted = int(rng.integers(3, 7)) if kitchen else int(rng.integers(1, 5))
+        for _ in range(4 * wanted):  # a few tries per box; many do not fit
+            if len(placed) >= wanted:
+                break
             k = int(rng.integers(len(ring)))
             a, b = ring[k], ring[(k + 1) % len(ring)]
             length = float(np.linalg.norm(b - a))
