@@ -60,6 +60,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--jpeg-quality", type=int, default=None, help="default: drawn per pano, 82-95"
     )
     parser.add_argument("--preview", action="store_true", help="also write TOUR_DIR/preview.png")
+    parser.add_argument(
+        "--labels",
+        action="store_true",
+        help="also write labels/<stem>.png: per-pixel classes (1 own floor, 2 floor beyond a "
+        "door, 3 ceiling, 4 wall, 5 window, 6 door leaf, 7 furniture)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         furnished=args.furnished,
         layout_noise=args.layout_noise,
         preview=args.preview,
+        labels=args.labels,
         jpeg_quality=args.jpeg_quality,
     )
     try:

@@ -28,6 +28,7 @@ class SynthOptions:
     furnished: bool = False
     layout_noise: float = 0.0  # 0: exact HorizonNet files; 1: calibrated to real predictions
     preview: bool = False
+    labels: bool = False  # also write labels/<stem>.png (render.LABEL_CODES)
     jpeg_quality: int | None = None  # None: drawn per pano
 
     def check(self) -> None:
@@ -95,6 +96,11 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         result.render_seconds.append(time.perf_counter() - t0)
         if options.preview:
             images.append(rendered.image)
+        if options.labels:
+            labels = render.label_image(scene, rendered.hits, truth.room)
+            ok, png = cv2.imencode(".png", labels)
+            if ok:
+                _write(out_dir / "labels" / f"{truth.stem}.png", png.tobytes())
 
     document = writer.zind_data(home, truths, scale_meters_per_coordinate(options.seed))
     _write(out_dir / "zind_data.json", writer.dumps(document).encode())

@@ -234,6 +234,7 @@ class Hits:
     next_distance: np.ndarray  # (H, W) distance of the crossing that ends the hit's region
     segment_s: np.ndarray  # (H, W) parameter along the hit segment (0..1), 0 elsewhere
     directions: np.ndarray  # (W, 2) world direction of each column's ray
+    camera_z: float = 0.0
 
 
 @dataclass
@@ -344,7 +345,7 @@ def trace(
         distance[halfrows] = out_dist
         next_distance[halfrows] = out_next
         segment_s[halfrows] = out_s
-    return Hits(kind, index, distance, next_distance, segment_s, r)
+    return Hits(kind, index, distance, next_distance, segment_s, r, camera_z)
 
 
 # ---------------------------------------------------------------- procedural textures
@@ -721,6 +722,45 @@ def render_pano(
     )
     image = photograph(radiance, rng, options.photometric)
     return Render(image, hits, region)
+
+
+# label image codes (see ``label_image``)
+LABEL_CODES = {
+    "own_floor": 1,
+    "other_floor": 2,
+    "ceiling": 3,
+    "wall": 4,
+    "window": 5,
+    "door_leaf": 6,
+    "furniture": 7,
+}
+
+
+def label_image(scene: sc.Scene, hits: Hits, room: int) -> np.ndarray:
+    """(H, W) uint8 semantic labels of a render: the pano's own floor, floor seen through a
+    door or opening, ceiling, wall (incl. trim and lintels), window or exterior door, door
+    leaf, furniture (sides and tops). Codes in ``LABEL_CODES``."""
+    out = np.zeros(hits.kind.shape, dtype=np.uint8)
+    floor = hits.kind == FLOOR
+    box_top = floor.copy()
+    box_top[floor] = scene.reg_kind[hits.index[floor]] == sc.BOXTOP
+    out[floor] = LABEL_CODES["other_floor"]
+    out[floor & (hits.index == room)] = LABEL_CODES["own_floor"]
+    out[box_top] = LABEL_CODES["furniture"]
+    out[hits.kind == CEILING] = LABEL_CODES["ceiling"]
+    wall = hits.kind == SEGMENT
+    material = scene.material[hits.index[wall]]
+    codes = np.full(material.shape, LABEL_CODES["wall"], dtype=np.uint8)
+    codes[material == sc.LEAF] = LABEL_CODES["door_leaf"]
+    codes[material == sc.BOX] = LABEL_CODES["furniture"]
+    # the window's glass (not its frame): the height interval of a window segment
+    seg = hits.index[wall]
+    v = (np.nonzero(wall)[0] + 0.5) / hits.kind.shape[0]
+    z = hits.camera_z + hits.distance[wall] * np.tan(cv.row_to_elevation(v))
+    glass = (material == sc.WINDOW) & (z >= scene.win_lo[seg]) & (z <= scene.win_hi[seg])
+    codes[glass] = LABEL_CODES["window"]
+    out[wall] = codes
+    return out
 
 
 def encode_jpeg(image: np.ndarray, quality: int) -> bytes:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon
@@ -237,27 +238,19 @@ def test_layout_noise_perturbs_but_loads(tmp_path):
     assert np.max(ious) > 0.85
 
 
-def test_cli_writes_tour_and_preview(tmp_path, capsys):
+def test_cli_writes_tour_preview_and_labels(tmp_path, capsys):
     out = tmp_path / "t"
-    code = synth_main(
-        [
-            "synth",
-            "--seed",
-            "2",
-            "--rooms",
-            "3",
-            "--size",
-            "512x256",
-            "--out",
-            str(out),
-            "--preview",
-        ]
-    )
-    assert code == 0
+    argv = ["synth", "--seed", "2", "--rooms", "3", "--size", "512x256", "--out", str(out)]
+    assert synth_main([*argv, "--preview", "--labels"]) == 0
     assert (out / "preview.png").stat().st_size > 10_000
-    assert len(list((out / "panos").glob("*.jpg"))) == len(
-        list((out / "horizon_net").glob("*.json"))
-    )
+    stems = sorted(p.stem for p in (out / "panos").glob("*.jpg"))
+    assert sorted(p.stem for p in (out / "horizon_net").glob("*.json")) == stems
+    assert sorted(p.stem for p in (out / "labels").glob("*.png")) == stems
+    labels = cv2.imread(str(out / "labels" / f"{stems[0]}.png"), cv2.IMREAD_UNCHANGED)
+    assert labels.shape == (256, 512)
+    assert labels[-1].tolist() == [render.LABEL_CODES["own_floor"]] * 512  # nadir: own floor
+    assert labels[0].tolist() == [render.LABEL_CODES["ceiling"]] * 512  # zenith: ceiling
+    assert (labels == render.LABEL_CODES["wall"]).mean() > 0.2
     assert "3 rooms" in capsys.readouterr().out
     assert synth_main(["synth", "--seed", "2", "--rooms", "0", "--out", str(out)]) == 2
 
