@@ -122,5 +122,15 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         ok, png = cv2.imencode(".png", sheet)
         if ok:
             _write(out_dir / "preview.png", png.tobytes())
+    _remove_stale(out_dir, {t.stem for t in truths})
     result.total_seconds = time.perf_counter() - start
     return result
+
+
+def _remove_stale(out_dir: Path, stems: set[str]) -> None:
+    """Drop files an earlier synth run left in OUT_DIR (another seed's panos would otherwise
+    join this tour); only our own sub-folders and file names are touched."""
+    for sub, suffix in (("panos", ".jpg"), ("horizon_net", ".json"), ("labels", ".png")):
+        for path in (out_dir / sub).glob(f"floor_01_partial_room_*{suffix}"):
+            if path.stem not in stems:
+                path.unlink()

@@ -291,3 +291,10 @@ def test_extent_iou_handles_the_seam():
         0,
     )
     assert score.by_kind["window"].fn == 1 and score.by_kind["window"].f1 == 0.0
+
+
+def test_rerun_into_the_same_folder_leaves_no_stale_panos(tmp_path):
+    generate_tour(tmp_path, SynthOptions(seed=1, rooms=6, width=512, height=256))
+    second = generate_tour(tmp_path, SynthOptions(seed=2, rooms=3, width=512, height=256))
+    tour = load_tour(tmp_path, layouts="horizon_net")
+    assert sorted(tour.pano_ids) == sorted(t.stem for t in second.truths)
