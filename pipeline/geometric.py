@@ -60,40 +60,40 @@ FEATURES = (
 
 #: Logistic weights per rotation case: bias first, then one per feature (FEATURES order).
 #: Fitted by `python bench/calibrate_geometric.py --tours 16` on synthetic tours (12 to fit,
-#: 4 held out: precision 0.95 / recall 0.60 at 0.9, 0.96 / 0.49 at 0.95 on the held-out ones).
+#: 4 held out: precision 0.97 / recall 0.56 at 0.9, 0.99 / 0.49 at 0.95 on the held-out ones).
 WEIGHTS = {
     0: np.array(
         [
-            -7.328,
-            3.381,
-            -2.306,
-            -3.869,
-            0.620,
-            2.875,
-            0.885,
-            0.856,
-            2.022,
-            2.233,
-            1.157,
-            0.375,
+            -6.429,
+            1.584,
+            -2.734,
+            -0.904,
+            0.651,
+            2.308,
+            1.094,
+            0.532,
+            3.629,
+            1.924,
+            0.908,
+            0.280,
             0.000,
         ]
     ),
     180: np.array(
         [
-            -12.763,
-            3.011,
-            -13.379,
-            -7.700,
-            -0.512,
-            6.273,
-            -2.636,
-            -2.985,
-            2.913,
-            -0.621,
-            5.047,
-            11.900,
-            4.457,
+            -14.057,
+            6.321,
+            -10.074,
+            -12.972,
+            -2.688,
+            4.512,
+            -2.487,
+            0.355,
+            4.664,
+            -1.038,
+            3.695,
+            13.708,
+            3.836,
         ]
     ),
 }
@@ -293,7 +293,7 @@ class GeometricVerifier:
 
     name = "geometric"
     # The lowest cut with precision >= 0.95 on the held-out synthetic tours (see WEIGHTS).
-    default_threshold = 0.95
+    default_threshold = 0.9
 
     def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
         return logistic_scores(

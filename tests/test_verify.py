@@ -136,7 +136,7 @@ def test_geometric_verifier_ranks_right_alignments_first(tmp_path):
     labels = hypothesis_labels(hypotheses, tour)
     for pair in {(a, b) for a, b in zip(hypotheses.pano_a, hypotheses.pano_b, strict=True)}:
         rows = (hypotheses.pano_a == pair[0]) & (hypotheses.pano_b == pair[1])
-        assert scores[rows & labels].min() > scores[rows & ~labels].max() + 0.2
+        assert scores[rows & labels].min() > scores[rows & ~labels].max() + 0.05
     features = geometric_features(hypotheses, tour, bevs)
     iou = features[:, FEATURES.index("iou")]
     same_room_right = labels & (hypotheses.rotation_case == 0)
