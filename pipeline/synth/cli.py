@@ -37,7 +37,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, required=True, help="same seed and options, same bytes")
     parser.add_argument("--out", type=Path, required=True, metavar="TOUR_DIR")
     parser.add_argument(
-        "--rooms", type=int, default=6, help=f"rooms on the floor (1..{MAX_ROOMS}; default 6)"
+        "--rooms", type=int, default=6, help=f"rooms on the floor (2..{MAX_ROOMS}; default 6)"
     )
     parser.add_argument(
         "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"
@@ -60,6 +60,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--jpeg-quality", type=int, default=None, help="default: drawn per pano, 82-95"
     )
     parser.add_argument("--preview", action="store_true", help="also write TOUR_DIR/preview.png")
+    parser.add_argument(
+        "--labels",
+        action="store_true",
+        help="also write labels/<stem>.png: per-pixel classes (1 own floor, 2 floor beyond a "
+        "door, 3 ceiling, 4 wall, 5 window, 6 door leaf, 7 furniture)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         furnished=args.furnished,
         layout_noise=args.layout_noise,
         preview=args.preview,
+        labels=args.labels,
         jpeg_quality=args.jpeg_quality,
     )
     try:

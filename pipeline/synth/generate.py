@@ -28,11 +28,12 @@ class SynthOptions:
     furnished: bool = False
     layout_noise: float = 0.0  # 0: exact HorizonNet files; 1: calibrated to real predictions
     preview: bool = False
+    labels: bool = False  # also write labels/<stem>.png (render.LABEL_CODES)
     jpeg_quality: int | None = None  # None: drawn per pano
 
     def check(self) -> None:
-        if not 1 <= self.rooms <= MAX_ROOMS:
-            raise ValueError(f"rooms: {self.rooms} is outside 1..{MAX_ROOMS}")
+        if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
+            raise ValueError(f"rooms: {self.rooms} is outside 2..{MAX_ROOMS}")
         lo, hi = self.panos_per_room
         if not 1 <= lo <= hi <= 12:
             raise ValueError(f"panos per room: {lo}-{hi} must satisfy 1 <= MIN <= MAX <= 12")
@@ -95,6 +96,11 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         result.render_seconds.append(time.perf_counter() - t0)
         if options.preview:
             images.append(rendered.image)
+        if options.labels:
+            labels = render.label_image(scene, rendered.hits, truth.room)
+            ok, png = cv2.imencode(".png", labels)
+            if ok:
+                _write(out_dir / "labels" / f"{truth.stem}.png", png.tobytes())
 
     document = writer.zind_data(home, truths, scale_meters_per_coordinate(options.seed))
     _write(out_dir / "zind_data.json", writer.dumps(document).encode())
@@ -116,5 +122,15 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         ok, png = cv2.imencode(".png", sheet)
         if ok:
             _write(out_dir / "preview.png", png.tobytes())
+    _remove_stale(out_dir, {t.stem for t in truths})
     result.total_seconds = time.perf_counter() - start
     return result
+
+
+def _remove_stale(out_dir: Path, stems: set[str]) -> None:
+    """Drop files an earlier synth run left in OUT_DIR (another seed's panos would otherwise
+    join this tour); only our own sub-folders and file names are touched."""
+    for sub, suffix in (("panos", ".jpg"), ("horizon_net", ".json"), ("labels", ".png")):
+        for path in (out_dir / sub).glob(f"floor_01_partial_room_*{suffix}"):
+            if path.stem not in stems:
+                path.unlink()
