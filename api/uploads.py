@@ -8,7 +8,6 @@ in one rename at the end, so a refused upload leaves nothing behind. Single file
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import re
@@ -20,7 +19,8 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-from PIL import Image
+import cv2
+import numpy as np
 
 from api.core.config import Settings
 from api.errors import ApiError
@@ -60,6 +60,35 @@ def check_pano_name(name: str) -> str:
     return name
 
 
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they carry the size.
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def image_size(data: bytes, kind: str) -> tuple[int, int] | None:
+    """(width, height) from the header alone, before anything is decoded."""
+    if kind == "png":
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _SOF:
+            height = int.from_bytes(data[i + 5 : i + 7], "big")
+            width = int.from_bytes(data[i + 7 : i + 9], "big")
+            return width, height
+        if marker == 0xD8 or 0xD0 <= marker <= 0xD7 or marker == 0x01:
+            i += 2
+            continue
+        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+    return None
+
+
 def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
     """JPEG or PNG by content, within the size limits, and decodable."""
     if len(data) > settings.max_image_bytes:
@@ -86,16 +115,15 @@ def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
             f"{name}: the content is {kind.upper()} but the name ends .{suffix}; rename it",
             {"filename": name, "content": kind},
         )
-    try:
-        image = Image.open(io.BytesIO(data))
-        width, height = image.size
-    except Exception as error:  # noqa: BLE001 - any parse failure is the client's file
+    size = image_size(data, kind)
+    if size is None or min(size) <= 0:
         raise ApiError(
             422,
             "undecodable_image",
-            f"{name}: cannot be read as {kind.upper()}: {error}",
+            f"{name}: no valid {kind.upper()} header (image size not found); upload it again",
             {"filename": name},
-        ) from None
+        )
+    width, height = size
     if width * height > settings.max_image_pixels:
         raise ApiError(
             413,
@@ -104,18 +132,19 @@ def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
             "per image (PANOPLAN_MAX_IMAGE_PIXELS); downscale it",
             {"filename": name, "width": width, "height": height},
         )
-    try:
-        if kind == "jpeg":
-            # Decoding at 1/8 scale still reads the whole compressed stream, 10x faster.
-            image.draft("RGB", (max(1, width // 8), max(1, height // 8)))
-        image.load()
-    except Exception as error:  # noqa: BLE001
+    # libjpeg decodes a truncated JPEG with a grey bottom and only a warning: look for its
+    # end-of-image marker first.
+    truncated = kind == "jpeg" and not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9"
+    # A JPEG is decoded at 1/8 scale: the whole compressed stream is still read, 10x faster.
+    flags = cv2.IMREAD_REDUCED_COLOR_8 if kind == "jpeg" else cv2.IMREAD_UNCHANGED
+    image = None if truncated else cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if image is None or image.size == 0:
         raise ApiError(
             422,
             "undecodable_image",
-            f"{name}: the {kind.upper()} data is damaged or truncated ({error}); upload it again",
+            f"{name}: the {kind.upper()} data is damaged or truncated; upload it again",
             {"filename": name},
-        ) from None
+        )
     return ImageInfo(kind, width, height)
 
 

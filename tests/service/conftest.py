@@ -7,7 +7,6 @@ machine is small and shared).
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -21,9 +20,10 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
 import httpx
+import numpy as np
 import pytest
-from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE = "tests.service.fake_pipeline"
@@ -46,15 +46,21 @@ def free_port() -> int:
 
 
 def jpeg_bytes(width: int = 1024, height: int = 512, shade: int = 120) -> bytes:
-    buffer = io.BytesIO()
-    Image.new("RGB", (width, height), (shade, 90, 200)).save(buffer, format="JPEG", quality=80)
-    return buffer.getvalue()
+    image = np.full((height, width, 3), (200, 90, shade), np.uint8)
+    image[:, : width // 3] = (shade, 30, 30)  # some structure, so the JPEG is not trivial
+    return cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])[1].tobytes()
 
 
 def png_bytes(width: int = 1024, height: int = 512) -> bytes:
-    buffer = io.BytesIO()
-    Image.new("RGB", (width, height), (10, 200, 30)).save(buffer, format="PNG")
-    return buffer.getvalue()
+    image = np.full((height, width, 3), (30, 200, 10), np.uint8)
+    return cv2.imencode(".png", image)[1].tobytes()
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    assert data.startswith(b"\x89PNG"), data[:8]
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert image is not None and image.size > 0
+    return image
 
 
 def make_tour(root: Path, n: int = 4, **fake_timing: float) -> Path:
@@ -428,9 +434,7 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
 
     png = client.get(f"{base}/floorplan.png", headers=auth(key))
     assert png.status_code == 200 and png.headers["content-type"] == "image/png"
-    image = Image.open(io.BytesIO(png.content))
-    image.load()
-    assert image.size[0] > 0 and image.size[1] > 0
+    assert decode_png(png.content).shape[0] > 0
 
     alignments = client.get(f"{base}/alignments.json", headers=auth(key)).json()
     assert isinstance(alignments, list)

@@ -217,13 +217,10 @@ def _export(workspace: Workspace, pano_ids: list[str]) -> int:
 
 
 def _tiny_png() -> bytes:
-    import io
+    import cv2
+    import numpy as np
 
-    from PIL import Image
-
-    buffer = io.BytesIO()
-    Image.new("RGB", (64, 32), (200, 200, 255)).save(buffer, format="PNG")
-    return buffer.getvalue()
+    return cv2.imencode(".png", np.full((32, 64, 3), 200, np.uint8))[1].tobytes()
 
 
 def reconstruct(

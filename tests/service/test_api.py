@@ -601,3 +601,26 @@ def test_openapi_and_error_shape(client: TestClient) -> None:
     assert "/v1/jobs/{job_id}/alignments" in spec["paths"]
     assert "multipart/form-data" in spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]
     assert_error(client.get("/v1/nothing"), 404, "not_found")
+
+
+def test_images_are_checked_by_content(settings: Settings) -> None:
+    import cv2
+    import numpy as np
+
+    from api import uploads
+    from api.errors import ApiError
+
+    image = np.zeros((300, 640, 3), np.uint8)
+    progressive = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    assert uploads.check_image(progressive, "a.jpg", settings).width == 640
+    assert uploads.image_size(png_bytes(100, 50), "png") == (100, 50)
+    assert uploads.image_size(jpeg_bytes(100, 50), "jpeg") == (100, 50)
+    for data, name, code in [
+        (png_bytes()[:400], "a.png", "undecodable_image"),  # truncated PNG
+        (jpeg_bytes()[:-300], "a.jpg", "undecodable_image"),  # truncated JPEG
+        (b"\xff\xd8\xff\xe0" + b"\0" * 100, "a.jpg", "undecodable_image"),  # no frame header
+        (b"RIFF....WEBPVP8 ", "a.jpg", "unsupported_media_type"),
+    ]:
+        with pytest.raises(ApiError) as refused:
+            uploads.check_image(data, name, settings)
+        assert refused.value.code == code, (name, refused.value.message)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import http.server
-import io
 import json
 import shutil
 import threading
@@ -17,7 +16,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from PIL import Image
 
 from tests.service.conftest import (
     KEY_A,
@@ -26,6 +24,7 @@ from tests.service.conftest import (
     RedisServer,
     Service,
     auth,
+    decode_png,
     drop_dir,
     jpeg_bytes,
     make_tour,
@@ -91,9 +90,8 @@ def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
         f"/v1/jobs/{job['id']}/alignments/{best['id']}/preview.png", headers=auth()
     )
     assert preview.status_code == 200 and preview.headers["content-type"] == "image/png"
-    image = Image.open(io.BytesIO(preview.content))
-    image.load()
-    assert image.size[0] > image.size[1] > 0  # floor | ceiling side by side
+    height, width = decode_png(preview.content).shape[:2]
+    assert width > height > 0  # floor | ceiling side by side
     assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)).status_code == 404
     answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B))
     assert answer.status_code == 404
