@@ -81,8 +81,13 @@ class WorkerSupervisor:
         self.stopping = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
 
+    def _spawn(self) -> subprocess.Popen:
+        # Its own session: a Ctrl-C in the terminal reaches serve only, which then stops the
+        # worker itself (instead of the supervisor seeing it die and starting another).
+        return subprocess.Popen(self.command, start_new_session=True)
+
     def start(self) -> None:
-        self.process = subprocess.Popen(self.command)
+        self.process = self._spawn()
         self.thread.start()
 
     def _loop(self) -> None:
@@ -90,7 +95,7 @@ class WorkerSupervisor:
             process = self.process
             if process is not None and process.poll() is not None and not self.stopping.is_set():
                 print(f"panoplan serve: the worker exited ({process.returncode}); restarting it")
-                self.process = subprocess.Popen(self.command)
+                self.process = self._spawn()
             self.stopping.wait(1.0)
 
     def stop(self) -> None:

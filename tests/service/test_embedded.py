@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -211,3 +212,30 @@ def test_serve_with_keys_requires_them(tmp_path: Path) -> None:
     finally:
         service.stop()
     assert service.process.returncode is not None
+
+
+def children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def test_serve_restarts_a_killed_worker_and_the_job_finishes(
+    embedded: Embedded, tmp_path: Path
+) -> None:
+    embedded.wait_ready()
+    tour = make_tour(tmp_path / "tour", n=4, chunk_s=1.5)
+    job_id = embedded.client.post("/v1/jobs", files=tour_files(tour)).json()["id"]
+    deadline = time.monotonic() + 30
+    while embedded.client.get(f"/v1/jobs/{job_id}").json()["stage"] != "verify":
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    time.sleep(0.5)
+    [worker] = children(embedded.process.pid)
+    os.killpg(worker, signal.SIGKILL)  # the worker and its pool, mid-chunk
+    job = embedded.wait_state(job_id, {}, timeout=90)
+    assert job["state"] == "succeeded", job
+    assert "restarting it" in embedded.log.read_text()
+    assert children(embedded.process.pid) != [worker]
+    validate_results(embedded.client, job, tour, key="")
