@@ -64,12 +64,32 @@ def parse_options(raw: Any) -> dict:
     if not isinstance(raw, dict):
         raise ApiError(422, "invalid_options", "options: must be a JSON object")
     try:
-        return ReconstructOptions.model_validate(raw).model_dump(mode="json", exclude_unset=True)
+        options = ReconstructOptions.model_validate(raw).model_dump(mode="json", exclude_unset=True)
     except ValidationError as error:
         details = validation_details(list(error.errors()), prefix="options.")
         raise ApiError(
             422, "invalid_options", validation_message(details) + " (see GET /v1/options)", details
         ) from None
+    if options.get("model") is not None:
+        options["model"] = _served_model(options["model"])
+    return options
+
+
+def _served_model(name: str) -> str:
+    """A client names one of the server's models (models/<name>), never an arbitrary path."""
+    from pipeline.verify import DEFAULT_MODEL
+
+    folder = DEFAULT_MODEL.parent
+    available = sorted(p.name for p in folder.glob("*.onnx")) if folder.is_dir() else []
+    if Path(name).name != name or name not in available:
+        raise ApiError(
+            422,
+            "invalid_options",
+            f"options.model: {name!r} is not one of the server's models "
+            f"({', '.join(available) or 'none installed'}); name a file in models/",
+            [{"field": "options.model", "problem": "unknown model"}],
+        )
+    return str(folder / name)
 
 
 def parse_webhook(raw: Any) -> str | None:

@@ -101,6 +101,9 @@ def test_bad_options_are_refused_naming_the_field(
         create(client, tour, {"threshold": 2}), 422, "invalid_options", "threshold"
     )
     assert error["details"][0]["field"] == "options.threshold"
+    # The model option names one of the server's models, never a path on the server.
+    error = assert_error(create(client, tour, {"model": "/etc/passwd"}), 422, "invalid_options")
+    assert error["details"][0]["field"] == "options.model"
     error = assert_error(create(client, tour, {"bogus": 1}), 422, "invalid_options", "bogus")
     assert error["details"][0]["field"] == "options.bogus"
     answer = client.post(
