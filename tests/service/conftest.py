@@ -26,7 +26,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-FAKE = "tests.service.fake_pipeline"
 KEY_A = "alice-key-0123456789abcdef"
 KEY_B = "bob-key-0123456789abcdef00"
 KEY_ADMIN = "admin-key-0123456789abcdef"
@@ -63,15 +62,16 @@ def decode_png(data: bytes) -> np.ndarray:
     return image
 
 
-def make_tour(root: Path, n: int = 4, **fake_timing: float) -> Path:
-    """A small fake tour: n JPEG panos and a minimal zind_data.json (fake pipeline only).
+def make_tour(root: Path, n: int = 4) -> Path:
+    """A hand-made tour for upload-only tests: n JPEG panos and a minimal zind_data.json.
 
-    ``fake_timing`` sets the fake pipeline's stage times for this tour (stage_s, chunk_s, bev...).
+    Never run through a worker (its zind_data.json has no rooms); jobs that run use
+    ``synth_tour`` or ``big_tour``.
     """
     (root / "panos").mkdir(parents=True, exist_ok=True)
     for i in range(n):
         (root / "panos" / f"pano_{i:02d}.jpg").write_bytes(jpeg_bytes(shade=20 * i))
-    (root / "zind_data.json").write_text(json.dumps({"merger": {}, "fake": fake_timing}))
+    (root / "zind_data.json").write_text(json.dumps({"merger": {}}))
     return root
 
 
@@ -221,7 +221,6 @@ class Service:
             "PANOPLAN_DATA_DIR": str(self.data_dir),
             "PANOPLAN_DATABASE_URL": database_url,
             "PANOPLAN_API_KEYS": KEYS,
-            "PANOPLAN_PIPELINE_MODULE": FAKE,
             "PANOPLAN_STALL_TIMEOUT_S": "6",
             "PANOPLAN_RECONCILE_INTERVAL_S": "1",
             "PANOPLAN_WORKER_HEARTBEAT_S": "1",
@@ -369,7 +368,13 @@ def tmp_path() -> Iterator[Path]:  # noqa: F811 - deliberately shadows pytest's 
     drop_dir(path)
 
 
-def synthesize(out: Path, seed: int = 5, rooms: int = 5, panos_per_room: str = "1-2") -> Path:
+def synthesize(
+    out: Path,
+    seed: int = 5,
+    rooms: int = 5,
+    panos_per_room: str = "1-2",
+    size: str = "1024x512",
+) -> Path:
     """A synthetic tour from ``panoplan synth`` (panos, zind_data.json, horizon_net/)."""
     subprocess.run(
         [
@@ -387,6 +392,8 @@ def synthesize(out: Path, seed: int = 5, rooms: int = 5, panos_per_room: str = "
             panos_per_room,
             "--layout-noise",
             "0",
+            "--size",
+            size,
         ],
         cwd=ROOT,
         check=True,
@@ -403,6 +410,19 @@ def synth_tour() -> Iterator[Path]:
     drop_dir(folder)
 
 
+# A floor big enough that its real verification takes seconds (for the cancel, progress,
+# SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier.
+BIG_TOUR = {"seed": 7, "rooms": 20, "panos_per_room": "2-3", "size": "512x256"}
+BIG_OPTIONS = {"verifier": "geometric"}
+
+
+@pytest.fixture(scope="session")
+def big_tour() -> Iterator[Path]:
+    folder = private_dir("bigtour")
+    yield synthesize(folder / "tour", **BIG_TOUR)
+    drop_dir(folder)
+
+
 @pytest.fixture
 def tour(tmp_path: Path) -> Path:
     return make_tour(tmp_path / "tour")
@@ -413,6 +433,28 @@ def database(tmp_path: Path) -> Iterator[Database]:
     db = Database(tmp_path)
     yield db
     db.drop()
+
+
+def kill_inside_a_later_chunk(job: dict, get, kill) -> dict:  # noqa: ANN001
+    """Wait for the first verification chunk to be counted, then kill a third into the next.
+
+    The worker runs one pool process, so the job has several chunks run one after the
+    other (PANOPLAN_VERIFY_CHUNKS_PER_PROCESS); the first one's time tells where the next
+    one's middle is on this machine today.
+    """
+    started = time.monotonic()
+    deadline = started + 60
+    while job["stages"]["verify"]["progress"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        job = get()
+    chunk_s = time.monotonic() - started
+    assert 0 < job["stages"]["verify"]["progress"] < 1.0, job["stages"]["verify"]
+    time.sleep(min(chunk_s / 3, 2.0))
+    running = get()
+    assert running["state"] == "running" and running["stage"] == "verify", running
+    assert running["stages"]["verify"]["progress"] == job["stages"]["verify"]["progress"]
+    kill()  # SIGKILL: no warm shutdown, no ack, the message stays unacked
+    return running
 
 
 def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY_A) -> dict:

@@ -19,7 +19,6 @@ from api.core.config import Settings
 from api.db import Job, session_scope, utcnow
 from api.main import create_app
 from tests.service.conftest import (
-    FAKE,
     KEY_A,
     KEY_ADMIN,
     KEY_B,
@@ -40,7 +39,6 @@ def settings(tmp_path: Path, database: Database) -> Settings:
         data_dir=tmp_path / "data",
         database_url=database.url,
         api_keys=KEYS,
-        pipeline_module=FAKE,
     )
 
 
@@ -500,7 +498,7 @@ def test_list_is_paginated_and_filtered(client: TestClient, tour: Path) -> None:
     assert_error(client.get("/v1/jobs?state=done", headers=auth()), 422, "invalid_request", "state")
 
 
-def _fake_success(settings: Settings, job_id: str) -> None:
+def _write_results(settings: Settings, job_id: str) -> None:
     """Write results as the export stage would and mark the job succeeded."""
     out = flow.job_paths(settings, job_id).out
     out.mkdir(parents=True, exist_ok=True)
@@ -526,7 +524,7 @@ def _fake_success(settings: Settings, job_id: str) -> None:
 
 def test_results_and_alignment_pages(client: TestClient, settings: Settings, tour: Path) -> None:
     job_id = create(client, tour).json()["id"]
-    _fake_success(settings, job_id)
+    _write_results(settings, job_id)
     base = f"/v1/jobs/{job_id}"
     geo = client.get(f"{base}/floorplan.geojson", headers=auth())
     assert geo.status_code == 200 and geo.headers["content-type"] == "application/geo+json"
@@ -568,7 +566,7 @@ def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> 
 
     client = client_for(settings, retention_s=60)
     job_id = create(client, tour).json()["id"]
-    _fake_success(settings, job_id)
+    _write_results(settings, job_id)
     job = client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
     assert job["expires_at"] is not None and job["retention_seconds"] == 60
     assert remove_expired(settings) == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -15,13 +16,13 @@ import httpx
 import pytest
 
 from tests.service.conftest import (
-    FAKE,
+    BIG_OPTIONS,
     KEY_A,
     ROOT,
     auth,
     drop_dir,
     free_port,
-    make_tour,
+    kill_inside_a_later_chunk,
     private_dir,
     stop_process,
     tour_files,
@@ -40,7 +41,6 @@ def serve_env(data_dir: Path, **extra: str) -> dict[str, str]:
     env.update(
         OMP_NUM_THREADS="1",
         PYTHONPATH=str(ROOT),
-        PANOPLAN_PIPELINE_MODULE=FAKE,
         PANOPLAN_STALL_TIMEOUT_S="6",
         PANOPLAN_RECONCILE_INTERVAL_S="1",
         PANOPLAN_WORKER_HEARTBEAT_S="1",
@@ -157,23 +157,46 @@ def test_incremental_on_the_embedded_broker(embedded: Embedded, synth_tour: Path
     validate_results(embedded.client, job, tour, key="")
 
 
-def test_cancel_on_the_embedded_broker(embedded: Embedded, tmp_path: Path) -> None:
+def submit_big(embedded: Embedded, tour: Path) -> str:
+    answer = embedded.client.post(
+        "/v1/jobs", files=tour_files(tour), data={"options": json.dumps(BIG_OPTIONS)}
+    )
+    assert answer.status_code == 202, answer.text
+    return answer.json()["id"]
+
+
+def wait_verify(embedded: Embedded, job_id: str, timeout: float = 60) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        job = embedded.client.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] == "running" and job["stage"] == "verify":
+            return job
+        assert job["state"] in ("queued", "running"), job
+        assert time.monotonic() < deadline, job
+        time.sleep(0.05)
+
+
+def test_cancel_on_the_embedded_broker(
+    embedded: Embedded, big_tour: Path, synth_tour: Path
+) -> None:
     embedded.wait_ready()
-    tour = make_tour(tmp_path / "tour", n=3, bev=5.0)
-    job_id = embedded.client.post("/v1/jobs", files=tour_files(tour)).json()["id"]
-    deadline = time.monotonic() + 30
-    while embedded.client.get(f"/v1/jobs/{job_id}").json()["stage"] != "bev":
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
-    assert embedded.client.post(f"/v1/jobs/{job_id}/cancel").json()["state"] == "cancelled"
-    # The worker is free again quickly: the next job finishes long before bev's 5 s.
-    quick = make_tour(tmp_path / "quick", n=2)
-    started = time.monotonic()
-    next_id = embedded.client.post("/v1/jobs", files=tour_files(quick)).json()["id"]
-    assert embedded.wait_state(next_id, {}, timeout=30)["state"] == "succeeded"
-    assert time.monotonic() - started < 4.5
+    job_id = submit_big(embedded, big_tour)
+    wait_verify(embedded, job_id)
+    time.sleep(0.3)
+    cancelled = embedded.client.post(f"/v1/jobs/{job_id}/cancel").json()
+    assert cancelled["state"] == "cancelled" and cancelled["stages"]["verify"]["progress"] < 1
+    # The worker (one process) is free again at once: the next job starts within a couple
+    # of seconds, not after the seconds of verification the cancelled job had left.
+    cancelled_at = time.monotonic()
+    next_id = embedded.client.post("/v1/jobs", files=tour_files(synth_tour)).json()["id"]
+    while embedded.client.get(f"/v1/jobs/{next_id}").json()["state"] == "queued":
+        assert time.monotonic() - cancelled_at < 3.0, "the cancelled stage still holds the worker"
+        time.sleep(0.05)
+    done = embedded.wait_state(next_id, {}, timeout=60)
+    validate_results(embedded.client, done, synth_tour, key="")
     work = embedded.data_dir / "jobs" / job_id / "out" / ".work"
-    assert not (work / "bev.pkl").exists()
+    assert not (work / "verify.pkl").exists()
+    assert embedded.client.get(f"/v1/jobs/{job_id}").json()["state"] == "cancelled"
 
 
 def test_serve_refuses_other_interfaces_without_keys(tmp_path: Path) -> None:
@@ -222,20 +245,21 @@ def children(pid: int) -> list[int]:
 
 
 def test_serve_restarts_a_killed_worker_and_the_job_finishes(
-    embedded: Embedded, tmp_path: Path
+    embedded: Embedded, big_tour: Path
 ) -> None:
     embedded.wait_ready()
-    tour = make_tour(tmp_path / "tour", n=4, chunk_s=1.5)
-    job_id = embedded.client.post("/v1/jobs", files=tour_files(tour)).json()["id"]
-    deadline = time.monotonic() + 30
-    while embedded.client.get(f"/v1/jobs/{job_id}").json()["stage"] != "verify":
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
-    time.sleep(0.5)
+    job_id = submit_big(embedded, big_tour)
+    running = wait_verify(embedded, job_id)
     [worker] = children(embedded.process.pid)
-    os.killpg(worker, signal.SIGKILL)  # the worker and its pool, mid-chunk
-    job = embedded.wait_state(job_id, {}, timeout=90)
+    kill_inside_a_later_chunk(
+        running,
+        lambda: embedded.client.get(f"/v1/jobs/{job_id}").json(),
+        lambda: os.killpg(worker, signal.SIGKILL),  # the worker and its pool, mid-chunk
+    )
+    job = embedded.wait_state(job_id, {}, timeout=120)
     assert job["state"] == "succeeded", job
     assert "restarting it" in embedded.log.read_text()
     assert children(embedded.process.pid) != [worker]
-    validate_results(embedded.client, job, tour, key="")
+    results = validate_results(embedded.client, job, big_tour, key="")
+    assert job["stages"]["verify"]["count"] == job["stages"]["hypotheses"]["count"]
+    assert len(results["alignments"]) == job["stages"]["hypotheses"]["count"]

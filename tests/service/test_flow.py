@@ -9,7 +9,7 @@ import pytest
 
 from api.core.config import Settings
 from api.db import Job, VerifyChunk, session_scope, utcnow
-from tests.service.conftest import FAKE, KEYS, Database, make_tour
+from tests.service.conftest import KEYS, Database, make_tour
 from worker import flow
 
 
@@ -19,7 +19,6 @@ def settings(tmp_path: Path, database: Database) -> Settings:
         data_dir=tmp_path / "data",
         database_url=database.url,
         api_keys=KEYS,
-        pipeline_module=FAKE,
         stall_timeout_s=5,
         max_redispatches=2,
     )

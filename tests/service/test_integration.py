@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.service.conftest import (
+    BIG_OPTIONS,
     KEY_A,
     KEY_B,
     Database,
@@ -27,7 +28,7 @@ from tests.service.conftest import (
     decode_png,
     drop_dir,
     jpeg_bytes,
-    make_tour,
+    kill_inside_a_later_chunk,
     private_dir,
     tour_files,
     validate_results,
@@ -68,6 +69,10 @@ def submit(
     return answer.json()
 
 
+def get_job(service: Service, job_id: str) -> dict:
+    return service.client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+
+
 def wait_stage(service: Service, job_id: str, stage: str, timeout: float = 30) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -100,20 +105,28 @@ def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
     assert "panoplan_workers_alive 1" in metrics
 
 
-def test_progress_is_reported_while_it_runs(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=5, stage_s=0.4)
-    job = submit(stack, tour)
+def test_progress_is_reported_while_it_runs(stack: Service, big_tour: Path) -> None:
+    job = submit(stack, big_tour, BIG_OPTIONS)
     progress, stages = [], set()
+    per_stage: dict[str, list[float]] = {}
     while job["state"] not in ("succeeded", "failed"):
         time.sleep(0.1)
-        job = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+        job = get_job(stack, job["id"])
         progress.append(job["progress"])
         stages.add(job["stage"])
-    assert job["state"] == "succeeded"
+        for name, stage in job["stages"].items():
+            per_stage.setdefault(name, []).append(stage["progress"])
+    assert job["state"] == "succeeded", job
     assert progress == sorted(progress), "overall progress never goes back"
     assert len({p for p in progress if 0 < p < 1}) >= 5, progress
-    assert {"bev", "verify", "posegraph"} <= stages
+    assert {"bev", "verify"} <= stages, stages
+    for name, values in per_stage.items():
+        assert values == sorted(values), (name, values)
+    # The real stages report as they go: bev per pano, verify per finished chunk.
+    for name in ("bev", "verify"):
+        assert any(0 < p < 1 for p in per_stage[name]), (name, per_stage[name])
     assert all(s["seconds"] >= 0 for s in job["stages"].values())
+    validate_results(stack.client, job, big_tour)
 
 
 def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
@@ -164,36 +177,39 @@ def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_pa
     assert answer.status_code == 409 and answer.json()["error"]["code"] == "not_ready"
 
 
-def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, tmp_path: Path) -> None:
-    tour = make_tour(tmp_path / "tour", n=3, bev=6.0)
-    job = submit(stack, tour)
-    wait_stage(stack, job["id"], "bev")
-    time.sleep(0.5)
+def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, big_tour: Path) -> None:
+    job = submit(stack, big_tour, BIG_OPTIONS)
+    wait_stage(stack, job["id"], "verify", 60)
+    time.sleep(0.3)
+    log = stack.logs / "worker0.log"
+    cancelled_before = log.read_text().count("'cancelled'")
     started = time.monotonic()
     answer = stack.client.post(f"/v1/jobs/{job['id']}/cancel", headers=auth())
     assert answer.status_code == 200 and answer.json()["state"] == "cancelled"
+    assert answer.json()["stages"]["verify"]["progress"] < 1.0
     work = stack.data_dir / "jobs" / job["id"] / "out" / ".work"
-    log = stack.logs / "worker0.log"
-    # The task stops within a second or two, long before the 6 s stage would have ended.
-    while "'cancelled'" not in log.read_text() and time.monotonic() - started < 10:
+    # The running verification chunks stop within a second or two (the watchdog polls every
+    # 0.5 s), long before the seconds of real verification left would have ended.
+    while (
+        log.read_text().count("'cancelled'") == cancelled_before and time.monotonic() - started < 10
+    ):
         time.sleep(0.1)
     assert time.monotonic() - started < 3.0, "the running stage was not stopped promptly"
-    time.sleep(6.5 - (time.monotonic() - started))
-    assert not (work / "bev.pkl").exists(), "the cancelled stage must not have finished"
-    assert (work / "layout.pkl").exists()
-    layout_seconds = answer.json()["stages"]["layout"]["seconds"]
-    assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()["state"] == "cancelled"
+    time.sleep(5.0)  # past the time the whole verification would have needed here
+    assert not (work / "verify.pkl").exists(), "the cancelled stage must not have finished"
+    assert (work / "hypotheses.pkl").exists()
+    kept = {s: answer.json()["stages"][s]["seconds"] for s in ("layout", "bev", "hypotheses")}
+    assert get_job(stack, job["id"])["state"] == "cancelled"
 
-    # Restart resumes at the first unfinished stage (bev), keeping layout's work.
-    (stack.data_dir / "jobs" / job["id"] / "tour" / "zind_data.json").write_text(
-        json.dumps({"merger": {}, "fake": {"bev": 0.2}})
-    )
+    # Restart resumes at the first unfinished stage (verify), keeping the earlier stages' work.
     restarted = stack.client.post(f"/v1/jobs/{job['id']}/restart", headers=auth())
     assert restarted.status_code == 202
-    done = stack.wait_state(job["id"], ("succeeded", "failed"), 60)
-    assert done["state"] == "succeeded"
-    assert done["stages"]["layout"]["seconds"] == layout_seconds  # not run again
-    validate_results(stack.client, done, tour)
+    done = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    assert done["state"] == "succeeded", done
+    for stage, seconds in kept.items():
+        assert done["stages"][stage]["seconds"] == seconds, stage  # not run again
+    assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
+    validate_results(stack.client, done, big_tour)
 
 
 class Receiver(http.server.BaseHTTPRequestHandler):
@@ -211,15 +227,14 @@ class Receiver(http.server.BaseHTTPRequestHandler):
         return None
 
 
-def test_webhook_is_retried_until_delivered(stack: Service, tmp_path: Path) -> None:
+def test_webhook_is_retried_until_delivered(stack: Service, synth_tour: Path) -> None:
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Receiver)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
         Receiver.calls = []
-        tour = make_tour(tmp_path / "tour", n=2)
         url = f"http://127.0.0.1:{server.server_address[1]}/hook"
-        job = submit(stack, tour, webhook=url)
+        job = submit(stack, synth_tour, webhook=url)
         stack.wait_state(job["id"], ("succeeded",), 60)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -279,41 +294,47 @@ def own_stack(tmp_path: Path) -> Iterator[tuple[Service, RedisServer]]:
 
 
 def test_worker_killed_mid_verification_and_the_job_still_finishes(
-    own_stack: tuple[Service, RedisServer], tmp_path: Path
+    own_stack: tuple[Service, RedisServer], big_tour: Path
 ) -> None:
     service, _redis = own_stack
     worker = service.start_worker(concurrency=1)
     service.wait_ready(60)
-    tour = make_tour(tmp_path / "tour", n=4, chunk_s=1.5)
-    job = submit(service, tour)
-    running = wait_stage(service, job["id"], "verify", 30)
-    deadline = time.monotonic() + 20
-    while running["stages"]["verify"]["progress"] < 0.25 and time.monotonic() < deadline:
-        time.sleep(0.1)
-        running = service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
-    assert 0.25 <= running["stages"]["verify"]["progress"] < 1.0, running["stages"]["verify"]
-    time.sleep(0.5)  # well inside the next chunk
-    service.kill_worker(worker)  # SIGKILL: no warm shutdown, no ack, the message stays unacked
-    assert service.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()["state"] == "running"
+    job = submit(service, big_tour, BIG_OPTIONS)
+    running = wait_stage(service, job["id"], "verify", 60)
+    killed = kill_inside_a_later_chunk(
+        running, lambda: get_job(service, job["id"]), lambda: service.kill_worker(worker)
+    )
+    assert get_job(service, job["id"])["state"] == "running"
     service.start_worker(concurrency=1)
-    done = service.wait_state(job["id"], ("succeeded", "failed"), 90)
+    done = service.wait_state(job["id"], ("succeeded", "failed"), 120)
     assert done["state"] == "succeeded", done
-    results = validate_results(service.client, done, tour)
-    # Every hypothesis scored exactly once, although one chunk ran twice.
+    results = validate_results(service.client, done, big_tour)
+    # The new worker ran the killed chunk again (and only the chunks not yet counted) ...
+    received = [
+        sum(
+            "panoplan.verify_chunk[" in line and line.endswith("] received")
+            for line in (service.logs / f"worker{i}.log").read_text().splitlines()
+        )
+        for i in (0, 1)
+    ]
+    chunks = done["stages"]["verify"]["chunks"]
+    assert chunks >= 2 and killed["stages"]["verify"]["progress"] > 0
+    assert received[1] > 0 and sum(received) > chunks, (received, chunks)
+    # ... and every hypothesis was scored exactly once, although one chunk ran twice.
     assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
     assert len(results["alignments"]) == done["stages"]["hypotheses"]["count"]
 
 
 def test_redis_restarted_mid_job_and_the_job_still_finishes(
-    own_stack: tuple[Service, RedisServer], tmp_path: Path
+    own_stack: tuple[Service, RedisServer], big_tour: Path
 ) -> None:
     service, redis = own_stack
     service.start_worker(concurrency=1)
     service.wait_ready(60)
-    tour = make_tour(tmp_path / "tour", n=3, stage_s=1.0, chunk_s=0.5)
-    job = submit(service, tour)
-    queued = submit(service, tour)  # waits in the queue behind the first job's steps
-    wait_stage(service, job["id"], "bev", 30)
+    tour = big_tour
+    job = submit(service, tour, BIG_OPTIONS)
+    queued = submit(service, tour, BIG_OPTIONS)  # waits in the queue behind the first's steps
+    wait_stage(service, job["id"], "verify", 60)
     redis.stop()  # no persistence: every queued message is gone
     time.sleep(1.5)
     redis.start()
@@ -327,29 +348,34 @@ def test_redis_restarted_mid_job_and_the_job_still_finishes(
         validate_results(service.client, done, tour)
 
 
-def test_a_stage_past_its_soft_time_limit_fails_the_job(tmp_path: Path) -> None:
+def test_a_stage_past_its_soft_time_limit_fails_the_job(
+    tmp_path: Path, big_tour: Path, synth_tour: Path
+) -> None:
     database = Database(tmp_path)
     service = Service(
         tmp_path / "svc",
         None,  # the embedded broker: this test needs no Redis
         database.url,
-        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="2",
-        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="4",
-        PANOPLAN_VISIBILITY_TIMEOUT_S="8",
+        # The big tour's stages before verify take about a second each here; its
+        # verification, in one chunk, about 5 s: only verify runs past 3 s.
+        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="3",
+        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="6",
+        PANOPLAN_VISIBILITY_TIMEOUT_S="12",
+        PANOPLAN_VERIFY_CHUNKS="1",
     )
     try:
         service.start_api()
         service.start_worker(concurrency=1)
         service.wait_ready(60)
-        tour = make_tour(tmp_path / "tour", n=2, bev=6.0)
-        job = submit(service, tour)
-        done = service.wait_state(job["id"], ("succeeded", "failed"), 30)
-        assert done["state"] == "failed"
-        assert done["error"]["code"] == "stage_timeout" and done["error"]["stage"] == "bev"
+        job = submit(service, big_tour, BIG_OPTIONS)
+        done = service.wait_state(job["id"], ("succeeded", "failed"), 60)
+        assert done["state"] == "failed", done
+        assert done["error"]["code"] == "stage_timeout" and done["error"]["stage"] == "verify"
         assert "PANOPLAN_STAGE_SOFT_TIME_LIMIT_S" in done["error"]["message"]
+        assert not (service.data_dir / "jobs" / job["id"] / "out" / ".work" / "verify.pkl").exists()
         # The worker is still there for the next job.
-        quick = submit(service, make_tour(tmp_path / "quick", n=2))
-        assert service.wait_state(quick["id"], ("succeeded", "failed"), 30)["state"] == "succeeded"
+        quick = submit(service, synth_tour)
+        assert service.wait_state(quick["id"], ("succeeded", "failed"), 60)["state"] == "succeeded"
     finally:
         service.stop()
         database.drop()
