@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import importlib
 import logging
 from collections.abc import AsyncIterator
 
@@ -26,7 +25,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     keys = KeyStore(settings)  # refuses to start without keys unless anonymous is allowed
     settings.jobs_dir.mkdir(parents=True, exist_ok=True)
     get_engine(settings.resolved_database_url)  # creates the tables
-    importlib.import_module(settings.pipeline_module)  # so the first request does not pay for it
+    import pipeline.run  # noqa: F401 - so the first request does not pay for it
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

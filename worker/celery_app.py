@@ -82,6 +82,4 @@ def _prepare(**_kwargs) -> None:
     ensure_broker_dirs(settings)
     # Import the pipeline (OpenCV, GTSAM, ONNX Runtime: about a second) once, before the pool
     # forks, so no stage pays for it.
-    import importlib
-
-    importlib.import_module(settings.pipeline_module)
+    import pipeline.run  # noqa: F401

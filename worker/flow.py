@@ -12,19 +12,18 @@ workspace on disk (the first unfinished stage), so a job always resumes there.
 from __future__ import annotations
 
 import datetime as dt
-import importlib
 import logging
 import shutil
 import uuid
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 
 from sqlalchemy import func, select, update
 
 from api.core.config import Settings
 from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
+from pipeline.run import Workspace
 
 log = logging.getLogger("panoplan.worker")
 
@@ -59,42 +58,31 @@ def job_paths(settings: Settings, job_id: str) -> JobPaths:
     return JobPaths(settings.jobs_dir / job_id)
 
 
-def load_pipeline(settings: Settings) -> ModuleType:
-    return importlib.import_module(settings.pipeline_module)
-
-
 # Stage outputs a worker process read last, by (path, mtime, size): consecutive verification
 # chunks of one job on one process then read the tour and its BEVs once, not once per chunk.
 _loaded: OrderedDict[tuple[str, int, int], object] = OrderedDict()
 _LOADED_MAX = 4
 
 
-_cached_types: dict[type, type] = {}
+class CachedWorkspace(Workspace):
+    def load(self, name: str):  # noqa: ANN201
+        if name not in ("layout", "bev", "hypotheses"):
+            return super().load(name)
+        path = self.path(name)
+        info = path.stat()
+        key = (str(path), info.st_mtime_ns, info.st_size)
+        if key in _loaded:
+            _loaded.move_to_end(key)
+            return _loaded[key]
+        value = super().load(name)
+        _loaded[key] = value
+        while len(_loaded) > _LOADED_MAX:
+            _loaded.popitem(last=False)
+        return value
 
 
-def cached_workspace(pipeline, out_dir):  # noqa: ANN001, ANN201 - the pipeline's Workspace type
-    base = pipeline.Workspace
-    kind = _cached_types.get(base)
-    if kind is None:
-
-        class CachedWorkspace(base):
-            def load(self, name: str):  # noqa: ANN201
-                if name not in ("layout", "bev", "hypotheses"):
-                    return super().load(name)
-                path = self.path(name)
-                info = path.stat()
-                key = (str(path), info.st_mtime_ns, info.st_size)
-                if key in _loaded:
-                    _loaded.move_to_end(key)
-                    return _loaded[key]
-                value = super().load(name)
-                _loaded[key] = value
-                while len(_loaded) > _LOADED_MAX:
-                    _loaded.popitem(last=False)
-                return value
-
-        kind = _cached_types[base] = CachedWorkspace
-    return kind(out_dir)
+def cached_workspace(out_dir: Path) -> CachedWorkspace:
+    return CachedWorkspace(out_dir)
 
 
 def overall_progress(stage_progress: dict[str, float]) -> float:
@@ -155,7 +143,6 @@ def dispatch(settings: Settings, job_id: str, generation: int | None = None) -> 
     publish that fails (broker down) is logged, not raised: the reconciler re-dispatches
     the job once the broker is back.
     """
-    pipeline = load_pipeline(settings)
     paths = job_paths(settings, job_id)
     messages: list[tuple[str, list]] = []
     with session_scope(settings.resolved_database_url) as session:
@@ -164,7 +151,7 @@ def dispatch(settings: Settings, job_id: str, generation: int | None = None) -> 
             return None
         if generation is not None and job.generation != generation:
             return None
-        workspace = pipeline.Workspace(paths.out)
+        workspace = Workspace(paths.out)
         stage = workspace.first_unfinished()
         token = uuid.uuid4().hex
         job.dispatch_token = token

@@ -24,6 +24,7 @@ from sqlalchemy.exc import OperationalError as DBOperationalError
 
 from api.core.config import Settings, get_settings
 from api.db import ACTIVE_STATES, Job, StageRun, WorkerBeat, get_job, session_scope, utcnow
+from pipeline import run as pipeline
 from worker import flow
 from worker.celery_app import celery_app
 
@@ -231,9 +232,8 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
     if not run.begin():
         return "dropped"
     try:
-        pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = flow.cached_workspace(pipeline, paths.out)
+        workspace = flow.cached_workspace(paths.out)
         with run.watch():
             if workspace.done(stage):
                 seconds, count = 0.0, None  # finished before a crash; keep its timing
@@ -280,9 +280,8 @@ def verify_chunk_task(  # noqa: ANN001
     if not run.begin():
         return "dropped"
     try:
-        pipeline = flow.load_pipeline(settings)
         paths = flow.job_paths(settings, job_id)
-        workspace = flow.cached_workspace(pipeline, paths.out)
+        workspace = flow.cached_workspace(paths.out)
         name = f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}"
         start = time.perf_counter()
         started = utcnow()
@@ -295,7 +294,7 @@ def verify_chunk_task(  # noqa: ANN001
             settings, job_id, generation, chunk, n_chunks, count, seconds, started
         )
         if must_join:
-            _join(run, pipeline, workspace, n_chunks)
+            _join(run, workspace, n_chunks)
         else:
             run.touch_enqueued()
         return "done"
@@ -305,7 +304,7 @@ def verify_chunk_task(  # noqa: ANN001
         return _handle_error(self, run, error)
 
 
-def _join(run: StepRun, pipeline, workspace, n_chunks: int) -> None:  # noqa: ANN001
+def _join(run: StepRun, workspace, n_chunks: int) -> None:  # noqa: ANN001
     seconds, wall = flow.chunk_seconds(run.settings, run.job_id, run.generation)
     if not workspace.done("verify"):
         result = pipeline.join_verify(workspace, n_chunks, seconds)
@@ -324,9 +323,8 @@ def join_verify_task(self, job_id: str, generation: int, token: str, n_chunks: i
     if not run.begin():
         return "dropped"
     try:
-        pipeline = flow.load_pipeline(settings)
         workspace = pipeline.Workspace(flow.job_paths(settings, job_id).out)
-        _join(run, pipeline, workspace, n_chunks)
+        _join(run, workspace, n_chunks)
         return "done"
     except Exception as error:  # noqa: BLE001
         return _handle_error(self, run, error)

@@ -101,9 +101,6 @@ class Settings(BaseSettings):
     webhook_backoff_s: float = Field(2.0, gt=0, description="First retry delay; doubles each time.")
     webhook_timeout_s: float = Field(10.0, gt=0, description="Timeout of one webhook POST.")
 
-    # Internal: the module that provides the stage functions (tests swap in a slow fake).
-    pipeline_module: str = Field("pipeline.run", description="Module with the stage functions.")
-
     @model_validator(mode="after")
     def _refuse_unsafe(self) -> Settings:
         if self.stage_soft_time_limit_s >= self.stage_hard_time_limit_s:

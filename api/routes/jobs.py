@@ -678,9 +678,10 @@ def restart_job(
             409, "files_removed", "the job's files were removed after its retention time"
         )
     from_scratch = bool(body and body.from_scratch) or job.state == "succeeded"
-    pipeline = flow.load_pipeline(settings)
+    from pipeline.run import Workspace
+
     paths = flow.job_paths(settings, job.id)
-    workspace = pipeline.Workspace(paths.out)
+    workspace = Workspace(paths.out)
     if from_scratch:
         workspace.clear()
         for name in flow.RESULT_FILES:

@@ -152,8 +152,7 @@ def alignment_preview(aid: str, job: JobDep, settings: SettingsDep) -> Response:
 
 
 def _render_preview(job: Job, settings: Settings, match: dict, preview) -> np.ndarray:  # noqa: ANN001
-    pipeline = flow.load_pipeline(settings)
-    workspace = flow.cached_workspace(pipeline, flow.job_paths(settings, job.id).out)
+    workspace = flow.cached_workspace(flow.job_paths(settings, job.id).out)
     if not all(workspace.done(name) for name in ("layout", "bev", "hypotheses")):
         raise ApiError(
             409,
