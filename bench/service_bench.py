@@ -190,9 +190,8 @@ def main() -> int:
         redis.start()
         service = Service(
             folder / "svc", redis.url, database.url,
-            PANOPLAN_PIPELINE_MODULE="pipeline.run", PANOPLAN_VERIFY_CHUNKS="8",
-            PANOPLAN_VERIFY_MIN_CHUNK="32", PANOPLAN_STALL_TIMEOUT_S="60",
-            PANOPLAN_VERIFY_CHUNKS_PER_PROCESS="1",
+            PANOPLAN_VERIFY_CHUNKS="8", PANOPLAN_VERIFY_MIN_CHUNK="32",
+            PANOPLAN_STALL_TIMEOUT_S="60", PANOPLAN_VERIFY_CHUNKS_PER_PROCESS="1",
         )  # fmt: skip
         service.start_api()
         results["database"] = database.url.split(":")[0]
