@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import cv2
 import numpy as np
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, Response
+from pydantic import BaseModel, ConfigDict
 
 from api.core.config import Settings
 from api.db import Job
 from api.deps import JobDep, SettingsDep
 from api.errors import ApiError
+from pipeline.bev import hypothesis_preview
+from pipeline.files import atomic_write_json
 from worker import flow
 
 router = APIRouter(prefix="/v1/jobs", tags=["results"])
@@ -133,25 +138,14 @@ def alignment_preview(aid: str, job: JobDep, settings: SettingsDep) -> Response:
     match = next((a for a in items if str(a.get("id")) == aid), None)
     if match is None:
         raise ApiError(404, "not_found", f"no alignment {aid!r} in this job")
-    try:
-        from pipeline import bev
-    except ImportError:
-        bev = None
-    preview = getattr(bev, "hypothesis_preview", None)
-    if preview is None:
-        raise ApiError(
-            501,
-            "not_implemented",
-            "alignment previews need pipeline.bev.hypothesis_preview, not in this build yet",
-        )
-    image = _render_preview(job, settings, match, preview)
+    image = _render_preview(job, settings, match)
     ok, png = cv2.imencode(".png", image)
     if not ok:
         raise ApiError(500, "internal_error", "the preview could not be encoded as PNG")
     return Response(png.tobytes(), media_type="image/png")
 
 
-def _render_preview(job: Job, settings: Settings, match: dict, preview) -> np.ndarray:  # noqa: ANN001
+def _render_preview(job: Job, settings: Settings, match: dict) -> np.ndarray:
     workspace = flow.cached_workspace(flow.job_paths(settings, job.id).out)
     if not all(workspace.done(name) for name in ("layout", "bev", "hypotheses")):
         raise ApiError(
@@ -175,8 +169,41 @@ def _render_preview(job: Job, settings: Settings, match: dict, preview) -> np.nd
     wdos_a, wdos_b = layouts[a].wdos, layouts[b].wdos
     wdo_a = wdos_a[match["wdo_a"]] if 0 <= match["wdo_a"] < len(wdos_a) else None
     wdo_b = wdos_b[match["wdo_b"]] if 0 <= match["wdo_b"] < len(wdos_b) else None
-    return preview(bevs[a], bevs[b], aTb, wdo_a, wdo_b)
+    return hypothesis_preview(bevs[a], bevs[b], aTb, wdo_a, wdo_b)
 
 
 def _hypothesis_index(aid: str) -> int | None:
     return int(aid[1:]) if aid.startswith("h") and aid[1:].isdigit() else None
+
+
+class Decision(BaseModel):
+    """An annotator's word on one alignment; null takes it back."""
+
+    model_config = ConfigDict(extra="forbid")
+    decision: Literal["accept", "reject"] | None
+
+
+@contextmanager
+def _file_lock(path: Path):  # noqa: ANN202
+    """One writer at a time across API processes (read-modify-write of alignments.json)."""
+    with open(path.with_name(f".{path.name}.lock"), "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@router.patch("/{job_id}/alignments/{aid}", summary="Record an annotator's accept / reject")
+def decide_alignment(
+    aid: str, body: Decision, job: JobDep, settings: SettingsDep
+) -> dict[str, Any]:
+    path = result_path(job, settings, "alignments.json")
+    with _file_lock(path):
+        items = json.loads(path.read_text())
+        match = next((a for a in items if str(a.get("id")) == aid), None)
+        if match is None:
+            raise ApiError(404, "not_found", f"no alignment {aid!r} in this job")
+        match["decision"] = body.decision
+        atomic_write_json(path, items)
+    return match

@@ -561,6 +561,38 @@ def test_results_and_alignment_pages(client: TestClient, settings: Settings, tou
     assert_error(preview, 409, "preview_unavailable", "restart")
 
 
+def test_annotator_decisions_are_recorded(
+    client: TestClient, settings: Settings, tour: Path
+) -> None:
+    job_id = create(client, tour).json()["id"]
+    _write_results(settings, job_id)
+    base = f"/v1/jobs/{job_id}/alignments"
+    answer = client.patch(f"{base}/h3", json={"decision": "reject"}, headers=auth())
+    assert answer.status_code == 200 and answer.json()["decision"] == "reject"
+    assert (
+        client.patch(f"{base}/h4", json={"decision": "accept"}, headers=auth()).status_code == 200
+    )
+    items = {
+        a["id"]: a for a in client.get(f"/v1/jobs/{job_id}/alignments.json", headers=auth()).json()
+    }
+    assert items["h3"]["decision"] == "reject" and items["h4"]["decision"] == "accept"
+    assert items["h5"]["decision"] is None and len(items) == 20
+    assert (
+        client.patch(f"{base}/h3", json={"decision": None}, headers=auth()).json()["decision"]
+        is None
+    )
+    assert_error(
+        client.patch(f"{base}/h3", json={"decision": "maybe"}, headers=auth()),
+        422,
+        "invalid_request",
+    )
+    assert_error(
+        client.patch(f"{base}/nope", json={"decision": "accept"}, headers=auth()), 404, "not_found"
+    )
+    other = client.patch(f"{base}/h3", json={"decision": "accept"}, headers=auth(KEY_B))
+    assert other.status_code == 404
+
+
 def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> None:
     from api.retention import remove_expired
 
