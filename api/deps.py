@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from api.auth import ANONYMOUS, Caller, KeyStore
 from api.core.config import Settings
-from api.db import Job, get_job, session_factory
+from api.db import Job, get_job, session_scope
 from api.errors import ApiError, not_found
 
 
@@ -19,15 +19,8 @@ def get_settings(request: Request) -> Settings:
 
 
 def get_session(request: Request) -> Iterator[Session]:
-    session = session_factory(request.app.state.settings.resolved_database_url)()
-    try:
+    with session_scope(request.app.state.settings.resolved_database_url) as session:
         yield session
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    finally:
-        session.close()
 
 
 def current_caller(request: Request) -> Caller:

@@ -50,7 +50,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
-def _worker_command(concurrency: int) -> list[str]:
+def worker_command(concurrency: int, name: str | None = None) -> list[str]:
+    """The Celery worker process of a deployment (and of the tests)."""
     return [
         sys.executable,
         "-m",
@@ -68,7 +69,7 @@ def _worker_command(concurrency: int) -> list[str]:
         "--loglevel",
         "INFO",
         "-n",
-        f"embedded-{os.getpid()}@%h",
+        name or f"embedded-{os.getpid()}@%h",
     ]
 
 
@@ -76,7 +77,7 @@ class WorkerSupervisor:
     """Keeps one Celery worker process running next to the API; restarts it if it dies."""
 
     def __init__(self, concurrency: int):
-        self.command = _worker_command(concurrency)
+        self.command = worker_command(concurrency)
         self.process: subprocess.Popen | None = None
         self.stopping = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
@@ -156,14 +157,3 @@ def run(args: argparse.Namespace) -> int:
         if supervisor:
             supervisor.stop()
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="panoplan")
-    add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -37,6 +37,7 @@ from api.db import (
 from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
 from api.errors import ApiError, not_found, validation_details, validation_message
 from api.schemas import IncrementalCreate, RestartBody, job_view
+from pipeline.files import atomic_write_bytes
 from worker import flow
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
@@ -526,7 +527,7 @@ async def put_pano(
                 f"with {name} the job holds {total} bytes, over the limit of "
                 f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
             )
-        await run_in_threadpool(uploads.atomic_write, target, data)
+        await run_in_threadpool(atomic_write_bytes, target, data)
         uploads.remember_sha256(target, digest)
     body = {
         "name": name,
@@ -569,7 +570,7 @@ async def put_layout(
                 f"with {filename} the job holds {total} bytes, over the limit of "
                 f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
             )
-        await run_in_threadpool(uploads.atomic_write, target, data)
+        await run_in_threadpool(atomic_write_bytes, target, data)
     body = {"name": filename, "path": relative, "bytes": len(data), "sha256": digest}
     return JSONResponse(body, status_code=200 if replacing else 201)
 

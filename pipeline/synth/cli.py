@@ -98,15 +98,3 @@ def run(args: argparse.Namespace) -> int:
     if options.preview:
         print(f"contact sheet: {args.out / 'preview.png'}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry point (``python -m pipeline.synth.cli``) until the lead wires it in."""
-    parser = argparse.ArgumentParser(prog="panoplan")
-    add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pipeline.files import atomic_write_bytes
 from pipeline.synth import noise, render, writer
 from pipeline.synth.home import GenOptions, Home, generate_home
 from pipeline.synth.scene import build_scene
@@ -52,19 +51,6 @@ class SynthResult:
     total_seconds: float = 0.0
 
 
-def _write(path: Path, data: bytes) -> None:
-    """Write atomically: an interrupted run never leaves half a file behind."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def scale_meters_per_coordinate(seed: int) -> float:
     """ZInD's floor unit: an arbitrary per-floor scale (real tours have 2-5 m per unit)."""
     return float(np.random.default_rng([seed, 3]).uniform(2.5, 4.5))
@@ -92,7 +78,9 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         quality = options.jpeg_quality or int(
             np.random.default_rng([home.seed, 2000 + k]).integers(82, 96)
         )
-        _write(out_dir / "panos" / f"{truth.stem}.jpg", render.encode_jpeg(rendered.image, quality))
+        atomic_write_bytes(
+            out_dir / "panos" / f"{truth.stem}.jpg", render.encode_jpeg(rendered.image, quality)
+        )
         result.render_seconds.append(time.perf_counter() - t0)
         if options.preview:
             images.append(rendered.image)
@@ -100,10 +88,10 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
             labels = render.label_image(scene, rendered.hits, truth.room)
             ok, png = cv2.imencode(".png", labels)
             if ok:
-                _write(out_dir / "labels" / f"{truth.stem}.png", png.tobytes())
+                atomic_write_bytes(out_dir / "labels" / f"{truth.stem}.png", png.tobytes())
 
     document = writer.zind_data(home, truths, scale_meters_per_coordinate(options.seed))
-    _write(out_dir / "zind_data.json", writer.dumps(document).encode())
+    atomic_write_bytes(out_dir / "zind_data.json", writer.dumps(document).encode())
     predictions = []
     for k, truth in enumerate(truths):
         if options.layout_noise > 0:
@@ -113,7 +101,7 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
             prediction = writer.exact_prediction(truth)
         predictions.append(prediction)
         text = writer.dumps(writer.horizon_net_json(prediction))
-        _write(out_dir / "horizon_net" / f"{truth.stem}.json", text.encode())
+        atomic_write_bytes(out_dir / "horizon_net" / f"{truth.stem}.json", text.encode())
 
     if options.preview:
         from pipeline.synth.preview import contact_sheet
@@ -121,7 +109,7 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
         sheet = contact_sheet(images, truths, predictions if options.layout_noise > 0 else None)
         ok, png = cv2.imencode(".png", sheet)
         if ok:
-            _write(out_dir / "preview.png", png.tobytes())
+            atomic_write_bytes(out_dir / "preview.png", png.tobytes())
     _remove_stale(out_dir, {t.stem for t in truths})
     result.total_seconds = time.perf_counter() - start
     return result

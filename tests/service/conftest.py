@@ -25,6 +25,8 @@ import httpx
 import numpy as np
 import pytest
 
+from api.serve import worker_command
+
 ROOT = Path(__file__).resolve().parents[2]
 KEY_A = "alice-key-0123456789abcdef"
 KEY_B = "bob-key-0123456789abcdef00"
@@ -271,25 +273,7 @@ class Service:
     def start_worker(self, concurrency: int = 1) -> subprocess.Popen:
         name = f"w{len(self.workers)}-{uuid.uuid4().hex[:6]}@%h"
         worker = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "worker.celery_app",
-                "worker",
-                "--pool",
-                "prefork",
-                "--concurrency",
-                str(concurrency),
-                "--without-gossip",
-                "--without-mingle",
-                "--without-heartbeat",
-                "--loglevel",
-                "INFO",
-                "-n",
-                name,
-            ],
+            worker_command(concurrency, name),
             cwd=ROOT,
             env=self.env,
             stdout=self._log(f"worker{len(self.workers)}"),

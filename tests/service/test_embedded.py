@@ -62,7 +62,7 @@ class Embedded:
             [
                 sys.executable,
                 "-m",
-                "api.serve",
+                "pipeline.cli",
                 "serve",
                 "--port",
                 str(self.port),
@@ -204,7 +204,7 @@ def test_serve_refuses_other_interfaces_without_keys(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "api.serve",
+            "pipeline.cli",
             "serve",
             "--host",
             "0.0.0.0",

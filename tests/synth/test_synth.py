@@ -11,8 +11,8 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon
 
 from pipeline import conventions as cv
+from pipeline.cli import main as synth_main
 from pipeline.synth import project, render, writer
-from pipeline.synth.cli import main as synth_main
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.synth.home import GenOptions, generate_home
 from pipeline.synth.scene import build_scene
