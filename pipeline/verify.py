@@ -167,44 +167,60 @@ def verifier_inputs(
     if unknown:
         raise TourError(f"model card: unknown input channel(s) {unknown}; known: {list(VIEWS)}")
     ids = hypotheses.pano_ids
-    planes = {"floor": "floor", "ceiling": "ceiling", "floor_mask": "floor_mask"}
+    # Each pano's planes are first area-downsampled once to twice the output
+    # resolution: warping the 0.02 m BEV straight to a coarse grid would alias its
+    # texture (one source pixel in 7), and warping a small source is faster.
+    work_resolution = resolution_m / 2.0
+    small_cache: dict[tuple[str, str], np.ndarray] = {}
     own_cache: dict[tuple[str, str], np.ndarray] = {}
-    batch = []
+
+    def small(pano: str, attribute: str) -> np.ndarray:
+        key = (pano, attribute)
+        if key not in small_cache:
+            bev = bevs[pano]
+            source = getattr(bev, attribute)
+            side = max(1, int(round(source.shape[0] * bev.resolution_m / work_resolution)))
+            small_cache[key] = cv2.resize(source, (side, side), interpolation=cv2.INTER_AREA)
+        return small_cache[key]
+
+    def small_resolution(pano: str, attribute: str) -> float:
+        bev = bevs[pano]
+        return bev.resolution_m * getattr(bev, attribute).shape[0] / small(pano, attribute).shape[0]
+
+    widths = [1 if "mask" in c else 3 for c in channels]
+    offsets = np.cumsum([0, *widths])
+    # Written in place into one uint8 block, scaled to float once: no per-row copies.
+    out = np.empty((len(hypotheses), offsets[-1], size, size), np.uint8)
     for k in range(len(hypotheses)):
         a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
-        stack = []
-        for channel in channels:
-            plane, side = channel.rsplit("_", 1)
-            attribute = planes[plane]
+        for channel, start, width in zip(channels, offsets, widths, strict=False):
+            attribute, side = channel.rsplit("_", 1)
             if side == "a":
                 key = (a, attribute)
                 if key not in own_cache:
-                    source = getattr(bevs[a], attribute)
                     own_cache[key] = bev_lib.warp_to(
-                        source,
+                        small(a, attribute),
                         np.zeros(3),
-                        bevs[a].resolution_m,
+                        small_resolution(a, attribute),
                         size,
                         resolution_m,
-                        cv2.INTER_AREA,
                     )
                 view = own_cache[key]
             else:
                 view = bev_lib.warp_to(
-                    getattr(bevs[b], attribute),
+                    small(b, attribute),
                     hypotheses.aTb[k],
-                    bevs[b].resolution_m,
+                    small_resolution(b, attribute),
                     size,
                     resolution_m,
                 )
-            if view.ndim == 3:
-                stack.append(view[..., ::-1].transpose(2, 0, 1))
+            if width == 3:
+                out[k, start : start + 3] = view[..., ::-1].transpose(2, 0, 1)
             else:
-                stack.append(view[None])
-        batch.append(np.concatenate(stack, axis=0))
-    if not batch:
+                out[k, start] = view
+    if not len(hypotheses):
         return np.zeros((0, 0, size, size), np.float32)
-    return np.stack(batch).astype(np.float32) / 255.0
+    return out.astype(np.float32) / np.float32(255.0)
 
 
 class OnnxVerifier:

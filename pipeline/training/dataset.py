@@ -1,0 +1,237 @@
+"""Training data for the learned verifier: synthetic tours -> cached verifier inputs.
+
+Every tour is rendered once with noisy HorizonNet-format predictions beside its
+exact ground truth, so one rendering gives two hypothesis sets: from the GT
+layouts (``zind_data.json``) and from the noisy predicted layouts
+(``horizon_net/``). Hypotheses, oracle labels and inputs come from the pipeline's
+own functions (``hypotheses.generate``, ``verify.hypothesis_labels``,
+``verify.verifier_inputs``): the model is trained on exactly what inference sees.
+
+Each tour is cached as ``<cache_dir>/<split>/tour_<seed>.npz`` (uint8 inputs,
+labels, metadata) and its rendered tour directory deleted; an existing file is
+skipped, so an interrupted run resumes. No torch here.
+
+* Training tours keep every positive, hard negatives (same pano pair as a
+  positive, or a pose near the true one) and random negatives up to
+  ``negatives_per_positive`` per positive, plus perturbed copies of each positive:
+  a jittered one inside SALVe's tolerances (a positive) and a near miss just
+  outside them (a hard negative).
+* Validation tours keep every hypothesis as the pipeline generates it, so
+  precision and recall are measured at the real class balance.
+
+``python -m pipeline.training.dataset --config configs/verifier.json``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.bev import render_tour_bevs
+from pipeline.hypotheses import Hypotheses, generate
+from pipeline.oracle import ROTATION_TOLERANCE_DEG, TRANSLATION_TOLERANCE, oracle_labels
+from pipeline.tour import load_tour
+from pipeline.verify import true_relative_poses, verifier_inputs
+
+SOURCES = ("gt", "horizon_net")
+# Kinds of sample (the ``kind`` row of a cached tour).
+NATURAL, JITTERED, NEAR_MISS = 0, 1, 2
+
+
+def tour_seeds(data: dict) -> dict[str, list[int]]:
+    """Seeds of the training and validation tours: disjoint, split by tour."""
+    first = int(data["first_seed"])
+    n_train, n_val = int(data["train_tours"]), int(data["val_tours"])
+    return {
+        "train": list(range(first, first + n_train)),
+        "val": list(range(first + n_train, first + n_train + n_val)),
+    }
+
+
+def synth_options(seed: int, data: dict):
+    from pipeline.synth.generate import SynthOptions
+
+    # Per-tour variety (size, furniture, noise level) drawn from the tour's seed.
+    rng = np.random.default_rng([seed, 77])
+    rooms = int(rng.integers(data["rooms"][0], data["rooms"][1] + 1))
+    return SynthOptions(
+        seed=seed,
+        rooms=rooms,
+        panos_per_room=tuple(data["panos_per_room"]),
+        width=int(data["width"]),
+        height=int(data["height"]),
+        furnished=bool(rng.random() < float(data["furnished_fraction"])),
+        layout_noise=float(rng.uniform(*data["layout_noise"])),
+    )
+
+
+def _perturbed(
+    hypotheses: Hypotheses,
+    aTb_true: np.ndarray,
+    camera_height_m: float,
+    rng: np.random.Generator,
+    near_miss: bool,
+) -> Hypotheses:
+    """Copies of (positive) hypotheses moved inside (jitter) or just outside (near miss) tolerance."""
+    n = len(hypotheses)
+    out = hypotheses.subset(np.arange(n))
+    tolerance = np.deg2rad([ROTATION_TOLERANCE_DEG[str(t)] for t in hypotheses.wdo_type])
+    limit = TRANSLATION_TOLERANCE * camera_height_m
+    if near_miss:
+        # Either the rotation or the translation leaves the tolerance, by up to ~3x.
+        rotate = rng.random(n) < 0.5
+        yaw = np.where(rotate, rng.choice([-1, 1], n) * tolerance * rng.uniform(1.3, 3.0, n), 0.0)
+        step = np.where(rotate, 0.0, limit * rng.uniform(1.3, 3.0, n))
+        angle = rng.uniform(-np.pi, np.pi, n)
+        shift = np.column_stack([np.cos(angle), np.sin(angle)])
+        # Make the L-infinity norm exactly ``step``.
+        shift = shift / np.max(np.abs(shift), axis=1, keepdims=True) * step[:, None]
+    else:
+        yaw = rng.uniform(-0.4, 0.4, n) * tolerance
+        shift = rng.uniform(-0.4, 0.4, (n, 2)) * limit
+    out.aTb = aTb_true + np.column_stack([shift, yaw])
+    out.aTb[:, 2] = cv.wrap_angle(out.aTb[:, 2])
+    return out
+
+
+def _select_training(
+    hypotheses: Hypotheses,
+    labels: np.ndarray,
+    aTb_true: np.ndarray,
+    camera_height_m: float,
+    negatives_per_positive: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    positives = np.flatnonzero(labels)
+    negatives = np.flatnonzero(~labels)
+    pairs = set(zip(hypotheses.pano_a[positives], hypotheses.pano_b[positives], strict=True))
+    same_pair = np.array(
+        [(hypotheses.pano_a[k], hypotheses.pano_b[k]) in pairs for k in negatives], bool
+    )
+    error_t = np.max(np.abs(hypotheses.aTb[negatives, :2] - aTb_true[negatives, :2]), axis=1)
+    error_r = np.abs(cv.wrap_angle(hypotheses.aTb[negatives, 2] - aTb_true[negatives, 2]))
+    near = (error_t < 1.5 * camera_height_m) & (error_r < np.deg2rad(30))
+    hard = negatives[same_pair | near]
+    easy = negatives[~(same_pair | near)]
+    budget = negatives_per_positive * max(len(positives), 4)
+    hard = rng.permutation(hard)[: (2 * budget) // 3]
+    easy = rng.permutation(easy)[: max(0, budget - len(hard))]
+    return np.sort(np.concatenate([positives, hard, easy]).astype(int))
+
+
+def build_tour(seed: int, split: str, config: dict) -> Path:
+    """Render one tour and cache its samples; returns the cache file."""
+    from pipeline.synth.generate import generate_tour
+
+    data, spec = config["data"], config["input"]
+    out = Path(data["cache_dir"]) / split / f"tour_{seed}.npz"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tour_dir = Path(data["cache_dir"]) / "tours" / f"tour_{seed}"
+    generate_tour(tour_dir, synth_options(seed, data))
+    rng = np.random.default_rng([seed, 91])
+    rows: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("x", "y", "source", "kind", "wdo_type", "rotation_case", "pair")
+    }
+    for source_index, source in enumerate(SOURCES):
+        tour = load_tour(tour_dir, layouts=source)
+        hypotheses = generate(tour.pano_ids, tour.layouts)
+        if not len(hypotheses):
+            continue
+        labels = oracle_labels_of(hypotheses, tour)
+        aTb_true = true_relative_poses(hypotheses, tour)
+        height = tour.camera_height_m
+        parts: list[tuple[Hypotheses, np.ndarray, int]] = []
+        if split == "train":
+            keep = _select_training(
+                hypotheses, labels, aTb_true, height, int(data["negatives_per_positive"]), rng
+            )
+            parts.append((hypotheses.subset(keep), labels[keep], NATURAL))
+            positives = np.flatnonzero(labels)
+            for _ in range(int(data["perturbed_per_positive"])):
+                for kind, near_miss in ((JITTERED, False), (NEAR_MISS, True)):
+                    moved = _perturbed(
+                        hypotheses.subset(positives), aTb_true[positives], height, rng, near_miss
+                    )
+                    moved_labels = oracle_labels(
+                        moved.aTb, aTb_true[positives], moved.wdo_type, height
+                    )
+                    parts.append((moved, moved_labels, kind))
+        else:
+            parts.append((hypotheses, labels, NATURAL))
+        bevs = render_tour_bevs(tour)
+        for part, part_labels, kind in parts:
+            if not len(part):
+                continue
+            x = verifier_inputs(part, bevs, int(spec["size"]), float(spec["resolution_m"]),
+                                list(spec["channels"]))  # fmt: skip
+            rows["x"].append(np.round(x * 255.0).astype(np.uint8))
+            rows["y"].append(part_labels.astype(bool))
+            rows["source"].append(np.full(len(part), source_index, np.int8))
+            rows["kind"].append(np.full(len(part), kind, np.int8))
+            rows["wdo_type"].append(part.wdo_type.astype("<U7"))
+            rows["rotation_case"].append(part.rotation_case.astype(np.int16))
+            rows["pair"].append(np.column_stack([part.pano_a, part.pano_b]).astype(np.int16))
+    arrays = {k: np.concatenate(v) for k, v in rows.items() if v}
+    tmp = out.with_name(f".{out.name}.tmp.npz")
+    np.savez(tmp, seed=seed, **arrays)
+    os.replace(tmp, out)
+    shutil.rmtree(tour_dir, ignore_errors=True)
+    return out
+
+
+def oracle_labels_of(hypotheses: Hypotheses, tour) -> np.ndarray:
+    from pipeline.verify import hypothesis_labels
+
+    labels = hypothesis_labels(hypotheses, tour)
+    assert labels is not None, "synthetic tours always carry ground truth"
+    return labels
+
+
+def _work(job: tuple[int, str, dict]) -> str:
+    import cv2
+
+    cv2.setNumThreads(1)
+    seed, split, config = job
+    try:
+        return str(build_tour(seed, split, config))
+    except Exception as error:  # one bad tour must not stop the run
+        return f"tour {seed}: failed ({error!r})"
+
+
+def build_all(config: dict, log=print) -> dict[str, list[Path]]:
+    data = config["data"]
+    seeds = tour_seeds(data)
+    jobs = [(s, split, config) for split in ("val", "train") for s in seeds[split]]
+    start = time.perf_counter()
+    with Pool(int(data.get("workers", 1)), initializer=os.nice, initargs=(5,)) as pool:
+        for k, message in enumerate(pool.imap_unordered(_work, jobs), 1):
+            if k % 10 == 0 or "failed" in message:
+                log(f"data {k}/{len(jobs)} tours, {time.perf_counter() - start:.0f} s: {message}")
+    root = Path(data["cache_dir"])
+    return {
+        split: [root / split / f"tour_{s}.npz" for s in seeds[split]
+                if (root / split / f"tour_{s}.npz").is_file()]
+        for split in seeds
+    }  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=Path("configs/verifier.json"))
+    args = parser.parse_args(argv)
+    files = build_all(json.loads(args.config.read_text()))
+    print({k: len(v) for k, v in files.items()})
+
+
+if __name__ == "__main__":
+    main()
