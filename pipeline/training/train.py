@@ -202,6 +202,10 @@ def train(config: dict, log=print) -> dict:
             # Not at an epoch's last step: that checkpoint follows its validation.
             if step % every == 0 and k < steps_per_epoch - 1:
                 checkpoint()
+        last_epoch = epoch == int(tcfg["epochs"]) - 1
+        if (epoch + 1) % int(tcfg.get("validate_every", 1)) and not last_epoch:
+            checkpoint()
+            continue
         scores = predict(net, val_data["x"], spec)
         summary = metrics.summary(val_data["y"].astype(bool), scores)
         history.append(
