@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import bev, export, hypotheses, posegraph, stitch, verify
+from pipeline.data import TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
@@ -59,9 +60,10 @@ class Workspace:
     def first_unfinished(self) -> str | None:
         return next((stage for stage in STAGES if not self.done(stage)), None)
 
-    def clear(self) -> None:
+    def clear(self, keep: tuple[str, ...] = ()) -> None:
         for path in self.work_dir.glob("*.pkl"):
-            path.unlink()
+            if path.stem not in keep:
+                path.unlink()
 
 
 @dataclass(frozen=True)
@@ -224,10 +226,17 @@ def reconstruct(
     """
     options = options or ReconstructOptions()
     workspace = Workspace(Path(out_dir))
-    if not resume and workspace.work_dir.exists():
-        workspace.clear()
+    if resume and workspace.done("options") and workspace.load("options") != options:
+        raise TourError(
+            f"{workspace.work_dir}: was run with other options ({workspace.load('options')!r}); "
+            "resume it with the same options, or run without --resume"
+        )
     for stage in STAGES:
         if resume and workspace.done(stage):
             continue
         run_stage(stage, tour_dir, workspace, options, progress)
+        if stage == "layout" and not resume:
+            # Only now, with the input validated, drop what an earlier run left.
+            workspace.clear(keep=("layout", "timings"))
+            workspace.save("options", options)
     return workspace.load("export")

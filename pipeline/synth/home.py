@@ -51,10 +51,22 @@ class Room:
     ceiling_m: float
     floor_material: str
     cell: Polygon  # the wall-centreline cell (polygon grown by half a wall thickness)
+    #: ceiling rise per meter (world x, y); zero for a flat ceiling. ``ceiling_m`` is its lowest.
+    ceiling_slope: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     @property
     def shape(self) -> Polygon:
         return Polygon(self.polygon)
+
+    @property
+    def ceiling_plane(self) -> tuple[float, np.ndarray]:
+        """(z0, gradient): the ceiling height at world point p is z0 + gradient . p."""
+        low = float(np.min(self.polygon @ self.ceiling_slope))
+        return self.ceiling_m - low, self.ceiling_slope
+
+    def ceiling_at(self, points: np.ndarray) -> np.ndarray:
+        z0, gradient = self.ceiling_plane
+        return z0 + np.asarray(points) @ gradient
 
 
 @dataclass
@@ -263,22 +275,35 @@ def _labels(rng: np.random.Generator, cells: list[Polygon]) -> list[str]:
     )
     labels = ["bedroom"] * n
     order = list(np.argsort(-areas))
+
+    def shared(i: int, j: int) -> float:
+        return cells[i].boundary.intersection(cells[j].buffer(1e-5)).length
+
+    def neighbours_by_size(of: set[int]) -> list[int]:
+        # free cells sharing at least 1.5 m of wall with one of ``of``, largest first
+        return [k for k in order if k not in taken and any(shared(k, o) >= 1.5 for o in of)]
+
     labels[order[0]] = "living room"
     taken = {order[0]}
+    # the public rooms cluster around the living room, so that they can open onto each other
     if n >= 4:
-        labels[order[1]] = "kitchen"
-        taken.add(order[1])
-    if n >= 8 and rng.random() < 0.5:
-        labels[order[2]] = "garage"
-        taken.add(order[2])
-    if n >= 7 and rng.random() < 0.6:
-        k = order[3] if order[2] in taken else order[2]
-        labels[k] = "dining room"
+        k = (neighbours_by_size(taken) or [o for o in order if o not in taken])[0]
+        labels[k] = "kitchen"
         taken.add(k)
-    rest = [k for k in np.argsort(-elong) if k not in taken]
-    if n >= 5 and rest and elong[rest[0]] > 1.2:
-        labels[rest[0]] = "hallway"
-        taken.add(rest[0])
+    if n >= 6 and rng.random() < 0.7:
+        near = neighbours_by_size(set(taken))
+        if near:
+            labels[near[0]] = "dining room"
+            taken.add(near[0])
+    if n >= 8 and rng.random() < 0.5:
+        k = next(o for o in order if o not in taken)
+        labels[k] = "garage"
+        taken.add(k)
+    for _ in range(1 if n < 10 else 2):
+        rest = [k for k in np.argsort(-elong) if k not in taken]
+        if n >= 5 and rest and elong[rest[0]] > 1.2:
+            labels[rest[0]] = "hallway"
+            taken.add(rest[0])
     small = [k for k in np.argsort(areas) if k not in taken]
     n_closets = max(0, round(n * 0.12))
     n_baths = max(1, round(n * 0.18)) if n >= 3 else 0
@@ -507,7 +532,11 @@ def _connect(
         return c
 
     def kind_for(i: int, j: int) -> str:
-        if rooms[i].label in PUBLIC_TYPES and rooms[j].label in PUBLIC_TYPES and rng.random() < 0.7:
+        if (
+            rooms[i].label in PUBLIC_TYPES
+            and rooms[j].label in PUBLIC_TYPES
+            and rng.random() < 0.85
+        ):
             return "opening"
         return "door"
 
@@ -551,7 +580,8 @@ def _connect(
     for (i, j), _c in sorted(edges.items(), key=lambda item: item[1]):
         if rooms[i].label == "closet" or rooms[j].label == "closet":
             continue
-        if rng.random() < 0.2:
+        public = rooms[i].label in PUBLIC_TYPES and rooms[j].label in PUBLIC_TYPES
+        if rng.random() < (0.6 if public else 0.15):
             wdo = _place_passage(
                 rng, kind_for(i, j), i, j, shared[(i, j)][0], rooms, thickness, occupancy
             )
@@ -563,7 +593,7 @@ def _connect(
 def _boxes(
     rng: np.random.Generator, rooms: list[Room], wdos: list[Wdo], camera_height: float
 ) -> list[Box]:
-    keep_clear = [LineString(f) for w in wdos for f in w.faces.values()]
+    keep_clear = [LineString(f) for w in wdos for f in w.faces.values() if w.bottom_m < 0.8]
     keep_clear += [LineString(w.leaf) for w in wdos if w.leaf is not None]
     boxes: list[Box] = []
     for room in rooms:
@@ -572,7 +602,11 @@ def _boxes(
         shape = room.shape
         ring = room.polygon
         placed: list[Polygon] = []
-        for _ in range(int(rng.integers(1, 5))):
+        kitchen = room.label == "kitchen"
+        wanted = int(rng.integers(3, 7)) if kitchen else int(rng.integers(1, 5))
+        for _ in range(4 * wanted):  # a few tries per box; many do not fit
+            if len(placed) >= wanted:
+                break
             k = int(rng.integers(len(ring)))
             a, b = ring[k], ring[(k + 1) % len(ring)]
             length = float(np.linalg.norm(b - a))
@@ -580,8 +614,8 @@ def _boxes(
                 continue
             d = (b - a) / length
             inward = np.array([-d[1], d[0]])
-            width = rng.uniform(0.5, min(2.0, length - 0.2))
-            depth = rng.uniform(0.4, 0.9)
+            width = rng.uniform(0.5, min(3.0 if kitchen else 2.0, length - 0.2))
+            depth = rng.uniform(0.55, 0.65) if kitchen else rng.uniform(0.4, 0.9)
             start = rng.uniform(0.05, length - 0.05 - width)
             p0 = a + d * start + inward * 0.03
             corners = np.array(
@@ -595,8 +629,14 @@ def _boxes(
             if any(poly.distance(o) < 0.1 for o in placed):
                 continue
             placed.append(poly)
-            height = rng.uniform(0.4, min(1.0, camera_height - 0.2))
-            colour = tuple(float(c) for c in rng.uniform(0.15, 0.7, 3))
+            if kitchen:  # counters: cabinet fronts in one of a few finishes
+                height = 0.9
+                colour = [(0.85, 0.85, 0.83), (0.55, 0.33, 0.15), (0.35, 0.36, 0.38)][
+                    int(rng.integers(3))
+                ]
+            else:
+                height = rng.uniform(0.4, min(1.0, camera_height - 0.2))
+                colour = tuple(float(c) for c in rng.uniform(0.15, 0.7, 3))
             boxes.append(Box(room.index, corners, float(height), colour))
     return boxes
 
@@ -730,7 +770,16 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
             ceiling = float(rng.uniform(2.6, 3.0))
         elif rng.random() < 0.2:
             ceiling = float(np.clip(base_ceiling + rng.uniform(-0.25, 0.3), 2.4, 3.0))
-        rooms.append(Room(k, label, clean_ring(inset), ceiling, _floor_material(rng, label), cell))
+        room = Room(k, label, clean_ring(inset), ceiling, _floor_material(rng, label), cell)
+        if label in ("living room", "bedroom", "dining room") and rng.random() < 0.15:
+            # a sloped ceiling, rising 0.4-1.0 m across the room
+            edges = np.roll(room.polygon, -1, axis=0) - room.polygon
+            longest = edges[int(np.argmax(np.linalg.norm(edges, axis=1)))]
+            direction = np.array([-longest[1], longest[0]]) / np.linalg.norm(longest)
+            direction *= rng.choice([-1.0, 1.0])
+            extent = float(np.ptp(room.polygon @ direction))
+            room.ceiling_slope = direction * rng.uniform(0.4, 1.0) / max(extent, 1.0)
+        rooms.append(room)
 
     occupancy = _Occupancy()
     wdos = _connect(rng, rooms, thickness, occupancy)

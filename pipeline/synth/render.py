@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from shapely.geometry import Polygon
 
 from pipeline import conventions as cv
 from pipeline.synth import scene as sc
@@ -47,17 +48,36 @@ class Style:
     vent_dir: np.ndarray  # (R,) angle
     leaf_colour: tuple[float, float, float]
     seed: int
+    sky_dir: np.ndarray  # (2,) where most daylight comes from: walls facing it are brighter
+    sky_strength: float
+    ceiling_texture: float  # amplitude of a popcorn / orange-peel ceiling finish (0: smooth)
+    sun_dir: np.ndarray | None  # (3,) direction sunlight travels, None on an overcast day
+    sun_patches: list[tuple[int, np.ndarray]]  # (room, (4, 2) floor quad lit through a window)
 
 
 def make_style(home: Home) -> Style:
     rng = np.random.default_rng([home.seed, 7])
     n = len(home.rooms)
     # mostly off-white paint, some rooms tinted, like real listings
+    # listing-photo walls: white, off-white, beige, greige, light grey, pale yellow, blue-grey
+    wall_palette = np.array(
+        [
+            [0.82, 0.82, 0.80],
+            [0.80, 0.78, 0.72],
+            [0.76, 0.70, 0.60],
+            [0.72, 0.70, 0.66],
+            [0.70, 0.71, 0.72],
+            [0.80, 0.76, 0.60],
+            [0.66, 0.70, 0.74],
+        ]
+    )
+    home_paint = wall_palette[int(rng.integers(4))]  # most rooms share the home's colour
     paint = np.empty((n, 3))
     for k in range(n):
-        base = rng.uniform(0.70, 0.86)
-        tint = rng.normal(0.0, 0.02, 3) if rng.random() < 0.7 else rng.normal(0.0, 0.07, 3)
-        paint[k] = np.clip(base + tint + np.array([0.01, 0.0, -0.03]), 0.2, 0.95)
+        base = (
+            home_paint if rng.random() < 0.7 else wall_palette[int(rng.integers(len(wall_palette)))]
+        )
+        paint[k] = np.clip(base * rng.uniform(0.92, 1.05) + rng.normal(0.0, 0.008, 3), 0.2, 0.95)
     wood_trim = rng.random() < 0.35
     trim = np.empty((n, 3))
     for k in range(n):
@@ -72,16 +92,30 @@ def make_style(home: Home) -> Style:
     for k, kind in enumerate(floor_kind):
         name = FLOOR_MATERIALS[kind]
         if name == "wood":
-            tone = rng.uniform(0.25, 0.75)
-            floor_colour[k] = np.array([0.55, 0.36, 0.20]) * tone + rng.normal(0, 0.02, 3) + 0.05
-            floor_colour2[k] = floor_colour[k] * 0.55
+            # oak, honey, walnut, grey laminate, dark espresso
+            palette = np.array(
+                [
+                    [0.52, 0.38, 0.24],
+                    [0.60, 0.42, 0.22],
+                    [0.36, 0.24, 0.15],
+                    [0.45, 0.43, 0.40],
+                    [0.24, 0.17, 0.12],
+                ]
+            )
+            floor_colour[k] = palette[int(rng.integers(len(palette)))] * rng.uniform(0.8, 1.1)
+            floor_colour[k] += rng.normal(0, 0.015, 3)
+            floor_colour2[k] = floor_colour[k] * 0.72
         elif name == "tile":
             tone = rng.uniform(0.45, 0.85)
             floor_colour[k] = np.array([0.85, 0.80, 0.72]) * tone + rng.normal(0, 0.03, 3)
             floor_colour2[k] = np.full(3, rng.uniform(0.3, 0.6))
         elif name == "carpet":
-            tone = rng.uniform(0.35, 0.65)
-            floor_colour[k] = np.array([0.62, 0.58, 0.54]) * tone + rng.normal(0, 0.03, 3)
+            # beige, grey, brown, blue-grey
+            palette = np.array(
+                [[0.50, 0.45, 0.38], [0.42, 0.41, 0.40], [0.38, 0.31, 0.25], [0.36, 0.38, 0.41]]
+            )
+            floor_colour[k] = palette[int(rng.integers(len(palette)))] * rng.uniform(0.8, 1.15)
+            floor_colour[k] += rng.normal(0, 0.01, 3)
             floor_colour2[k] = floor_colour[k] * 1.25
         else:
             floor_colour[k] = np.full(3, rng.uniform(0.40, 0.55)) + rng.normal(0, 0.01, 3)
@@ -108,6 +142,18 @@ def make_style(home: Home) -> Style:
         angles.append(
             math.atan2(longest[1], longest[0]) + (math.pi / 2 if rng.random() < 0.3 else 0)
         )
+    sky = rng.uniform(-math.pi, math.pi)
+    sun_dir, patches = None, []
+    if rng.random() < 0.5:
+        azimuth, elevation = rng.uniform(-math.pi, math.pi), rng.uniform(0.35, 0.9)
+        sun_dir = np.array(
+            [
+                math.cos(azimuth) * math.cos(elevation),
+                math.sin(azimuth) * math.cos(elevation),
+                -math.sin(elevation),
+            ]
+        )
+        patches = _sun_patches(home, sun_dir)
     leaf = (
         tuple(np.array([0.50, 0.28, 0.12]) * rng.uniform(0.8, 1.2))
         if rng.random() < 0.5
@@ -126,13 +172,50 @@ def make_style(home: Home) -> Style:
         plank_length=rng.uniform(0.9, 1.8, n),
         tile_size=rng.choice([0.3, 0.4, 0.45, 0.6], n),
         light_xy=light_xy,
-        light_radius=rng.uniform(0.12, 0.25, n),
+        light_radius=rng.uniform(0.08, 0.18, n),
         light_power=rng.uniform(0.5, 1.2, n),
         vent_xy=vent_xy,
         vent_dir=vent_dir,
         leaf_colour=tuple(float(c) for c in leaf),
         seed=int(home.seed),
+        sky_dir=np.array([math.cos(sky), math.sin(sky)]),
+        sky_strength=float(rng.uniform(0.08, 0.28)),
+        ceiling_texture=float(rng.choice([0.0, 0.05, 0.09])),
+        sun_dir=sun_dir,
+        sun_patches=patches,
     )
+
+
+def _sun_patches(home: Home, sun_dir: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Floor quads lit by the sun through each window that faces it (occluders ignored)."""
+    horizontal = sun_dir[:2]
+    reach = 1.0 / max(-sun_dir[2], 1e-3)  # horizontal travel per meter of drop
+    out = []
+    for w in home.wdos:
+        if not w.exterior or w.kind != "window":
+            continue
+        room = w.rooms[0]
+        a, b = w.faces[room]
+        d = b - a
+        inward = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        if (
+            not home.rooms[room]
+            .shape.buffer(1e-3)
+            .contains(Polygon([a + inward * 0.01, b + inward * 0.01, (a + b) / 2 + inward * 0.02]))
+        ):
+            inward = -inward
+        if float(horizontal @ inward) < 0.15:
+            continue
+        quad = np.array(
+            [
+                a + horizontal * reach * w.bottom_m,
+                b + horizontal * reach * w.bottom_m,
+                b + horizontal * reach * w.top_m,
+                a + horizontal * reach * w.top_m,
+            ]
+        )
+        out.append((room, quad))
+    return out
 
 
 @dataclass
@@ -151,6 +234,7 @@ class Hits:
     next_distance: np.ndarray  # (H, W) distance of the crossing that ends the hit's region
     segment_s: np.ndarray  # (H, W) parameter along the hit segment (0..1), 0 elsewhere
     directions: np.ndarray  # (W, 2) world direction of each column's ray
+    camera_z: float = 0.0
 
 
 @dataclass
@@ -187,6 +271,11 @@ def trace(
     # the region beyond each crossing: the segment's right side when the ray crosses from left
     crosses_to_right = np.take_along_axis(denom, order, axis=1) > 0  # r x d > 0: d x r < 0
     beyond = np.where(crosses_to_right, scene.right[order], scene.left[order])
+    # for corner shading: the next crossing that reaches the ceiling (walls, lintels), at or
+    # after each layer (boxes and door leaves do not)
+    reaches_top = np.isposinf(scene.z_hi[order]) & np.isfinite(layer_t)
+    next_top = np.where(reaches_top, layer_t, np.inf)
+    next_top = np.minimum.accumulate(next_top[:, ::-1], axis=1)[:, ::-1]
 
     kind = np.full((height, width), -1, dtype=np.int8)
     index = np.zeros((height, width), dtype=np.int64)
@@ -195,9 +284,10 @@ def trace(
     segment_s = np.zeros((height, width))
     region = np.full(width, start_region, dtype=np.int64)
     upper = tan_phi > 0
-    for halfrows, plane_of, plane_kind in (
-        (np.nonzero(upper)[0], scene.reg_ceil, CEILING),
-        (np.nonzero(~upper)[0], scene.reg_floor, FLOOR),
+    flat = np.zeros((len(scene.reg_floor), 2))
+    for halfrows, plane_of, grad_of, plane_kind in (
+        (np.nonzero(upper)[0], scene.reg_ceil, scene.reg_ceil_grad, CEILING),
+        (np.nonzero(~upper)[0], scene.reg_floor, flat, FLOOR),
     ):
         tp = tan_phi[halfrows][:, None]
         open_ = np.ones((len(halfrows), width), dtype=bool)
@@ -211,14 +301,18 @@ def trace(
             tk = layer_t[:, k]
             seg = order[:, k]
             reg = np.maximum(region, 0)
-            plane = plane_of[reg][None, :] - camera_z
+            # plane z = z0 + g . p met by z = camera_z + d tan(phi) along p = cam + d r
+            grad = grad_of[reg]
+            plane = (plane_of[reg] + grad @ wTi[:2] - camera_z)[None, :]
+            rise = (grad[:, 0] * r[:, 0] + grad[:, 1] * r[:, 1])[None, :]
             with np.errstate(divide="ignore", invalid="ignore"):
-                d_plane = plane / tp
+                d_plane = plane / (tp - rise)
             hit_plane = open_ & (d_plane >= 0) & (d_plane < tk[None, :])
             out_kind[hit_plane] = plane_kind
             out_index[hit_plane] = np.broadcast_to(reg[None, :], hit_plane.shape)[hit_plane]
             out_dist[hit_plane] = d_plane[hit_plane]
-            out_next[hit_plane] = np.broadcast_to(tk[None, :], hit_plane.shape)[hit_plane]
+            ends = next_top[:, k] if plane_kind == CEILING else tk
+            out_next[hit_plane] = np.broadcast_to(ends[None, :], hit_plane.shape)[hit_plane]
             open_ &= ~hit_plane
             finite = np.isfinite(tk)
             z = camera_z + tk[None, :] * tp
@@ -251,7 +345,7 @@ def trace(
         distance[halfrows] = out_dist
         next_distance[halfrows] = out_next
         segment_s[halfrows] = out_s
-    return Hits(kind, index, distance, next_distance, segment_s, r)
+    return Hits(kind, index, distance, next_distance, segment_s, r, camera_z)
 
 
 # ---------------------------------------------------------------- procedural textures
@@ -389,9 +483,23 @@ def shade(
     m = hits.kind == CEILING
     reg = hits.index[m]
     room = scene.reg_room[reg]
-    pz[m] = scene.reg_ceil[reg]
+    pz[m] = (
+        scene.reg_ceil[reg]
+        + scene.reg_ceil_grad[reg, 0] * px[m]
+        + scene.reg_ceil_grad[reg, 1] * py[m]
+    )
     xm, ym = px[m], py[m]
-    c = style.ceiling[room] * (0.97 + 0.04 * _value_noise(seed + 11, xm, ym, 0.5))[:, None]
+    popcorn = _hash(
+        seed + 15, np.floor(xm / 0.008).astype(np.int64), np.floor(ym / 0.008).astype(np.int64)
+    )
+    c = (
+        style.ceiling[room]
+        * (
+            0.97
+            + 0.04 * _value_noise(seed + 11, xm, ym, 0.5)
+            + style.ceiling_texture * (popcorn - 0.5)
+        )[:, None]
+    )
     passage = scene.reg_kind[reg] == sc.PASSAGE
     c[passage] = style.trim[room[passage]]
     gap = np.maximum(hits.next_distance[m] - hits.distance[m], 0.0)
@@ -464,11 +572,28 @@ def shade(
         )
         sky = zz > camera_z - 0.2 + 0.6 * _value_noise(seed + 13, along * 3, zz, 0.5)
         outside = np.where(sky[:, None], np.array([0.9, 0.95, 1.0]), np.array([0.45, 0.55, 0.35]))
-        outside = outside * (0.8 + 0.4 * _value_noise(seed + 14, along, zz, 0.15))[:, None]
-        cc = np.where(frame[:, None], np.array([0.88, 0.88, 0.86]), outside)
+        outside = outside * (0.6 + 0.8 * _value_noise(seed + 14, along, zz, 0.12))[:, None]
+        # window frames in the room's trim; some windows have their blinds down
+        cc = np.where(frame[:, None], style.trim[room[sel]], outside)
+        e = np.where(frame, 0.0, np.where(sky, 1.9, 0.7))
+        is_window = scene.trim_z[ss] >= 0  # exterior doors carry trim_z = -1
+        blinds = is_window & (_hash(seed + 16, ss) < 0.35) & ~frame
+        slat = np.mod((zz - scene.win_lo[ss]) / 0.05, 1.0)
+        cc[blinds] = np.array([0.86, 0.85, 0.82]) * (0.8 + 0.25 * (slat[blinds] < 0.8))[:, None]
+        e[blinds] = 0.35
         c[sel] = cc
-        e = np.where(frame, 0.0, np.where(sky, 2.6, 1.6))
         em[sel] = e
+    # wall outlets: a small white plate every few meters, 0.3 m above the floor
+    plain = (mat == sc.WALL) & (z > 0.28) & (z < 0.41)
+    if plain.any():
+        ss = seg[plain]
+        length = np.linalg.norm(scene.b[ss] - scene.a[ss], axis=1)
+        along = hits.segment_s[m][plain] * length
+        spot = (0.3 + _hash(seed + 17, ss) * 2.5) % np.maximum(length, 1e-3)
+        plate = (np.abs(along - spot) < 0.035) & (length > 1.2) & (np.abs(z[plain] - 0.345) < 0.055)
+        cc = c[plain]
+        cc[plate] = np.array([0.9, 0.9, 0.88])
+        c[plain] = cc
     colour[m] = c
     emissive[m] = em
     seg_d = scene.b[seg] - scene.a[seg]
@@ -478,7 +603,11 @@ def shade(
     facing = nrm[:, 0] * hits.directions[col, 0] + nrm[:, 1] * hits.directions[col, 1]
     nrm[facing > 0] *= -1
     normal[m] = nrm
-    ceil = np.array([r.ceiling_m for r in home.rooms])[room]
+    ceil = (
+        scene.reg_ceil[room]
+        + scene.reg_ceil_grad[room, 0] * px[m]
+        + scene.reg_ceil_grad[room, 1] * py[m]
+    )
     wall_ao = 1.0 - 0.22 * np.exp(-z / 0.10) - 0.15 * np.exp(-np.maximum(ceil - z, 0) / 0.12)
     colour[m] *= np.clip(wall_ao, 0.5, 1.0)[:, None]
     room_of[m] = room
@@ -494,8 +623,40 @@ def shade(
     cosine = np.clip(np.sum(to_light * normal, axis=-1) / np.sqrt(np.maximum(dist2, 1e-9)), 0, 1)
     power = style.light_power[room_of]
     direct = power * cosine * 4.0 / (4.0 + dist2)
-    ambient = 0.55 + 0.1 * np.exp(-dist2 / 8.0)
-    radiance = colour * (ambient + 0.55 * direct)[..., None] + emissive[..., None]
+    ambient = 0.48 + 0.1 * np.exp(-dist2 / 8.0)
+    # daylight from one side of the home: walls facing it are brighter than the others
+    ambient = ambient * (
+        1.0
+        + style.sky_strength
+        * (normal[..., 0] * style.sky_dir[0] + normal[..., 1] * style.sky_dir[1])
+    )
+    light = ambient + 0.75 * direct
+    # a soft glow on the ceiling around each fixture
+    m = hits.kind == CEILING
+    rr2 = (px[m] - lx[m]) ** 2 + (py[m] - ly[m]) ** 2
+    light[m] += 0.35 * power[m] * np.exp(-rr2 / 0.5)
+    # sun patches on the floor, through the windows that face the sun
+    if style.sun_patches:
+        m = np.nonzero(hits.kind == FLOOR)
+        fx, fy, froom = px[m], py[m], room_of[m]
+        lit = np.zeros(len(fx), dtype=bool)
+        for room, quad in style.sun_patches:
+            sel = froom == room
+            inside = sel.copy()
+            for k in range(4):
+                p, q = quad[k], quad[(k + 1) % 4]
+                side = (q[0] - p[0]) * (fy - p[1]) - (q[1] - p[1]) * (fx - p[0])
+                inside &= side >= 0
+            inside2 = sel.copy()
+            for k in range(4):
+                p, q = quad[k], quad[(k + 1) % 4]
+                side = (q[0] - p[0]) * (fy - p[1]) - (q[1] - p[1]) * (fx - p[0])
+                inside2 &= side <= 0
+            lit |= inside | inside2
+        boost = light[m]
+        boost[lit] += 1.4
+        light[m] = boost
+    radiance = colour * light[..., None] + emissive[..., None]
     return radiance, region
 
 
@@ -508,7 +669,10 @@ def _tripod(height: int, width: int, rng: np.random.Generator) -> np.ndarray:
     for k in range(3):
         centre = (rng.uniform(0, 1) + k / 3.0) % 1.0
         du = np.abs(((u - centre + 0.5) % 1.0) - 0.5)
-        legs = np.maximum(legs, (du[None, :] < 0.008) * np.clip((v[:, None] - 0.88) / 0.03, 0, 1))
+        half_width = 0.002 + 0.05 * np.clip(v[:, None] - 0.88, 0, None)  # wider towards the nadir
+        legs = np.maximum(
+            legs, (du[None, :] < half_width) * np.clip((v[:, None] - 0.88) / 0.03, 0, 1)
+        )
     mask = np.maximum(band, legs)
     return 1.0 - 0.93 * mask
 
@@ -518,8 +682,8 @@ def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool
     H, W, _ = radiance.shape
     img = radiance
     if photometric:
-        exposure = float(np.exp(rng.normal(-0.40, 0.18)))
-        balance = np.array([rng.normal(1.0, 0.04), 1.0, rng.normal(1.0, 0.05)])
+        exposure = float(np.exp(rng.normal(-0.50, 0.20)))
+        balance = np.array([rng.normal(1.0, 0.03), 1.0, rng.normal(1.0, 0.035)])
         u = (np.arange(W) + 0.5) / W
         v = (np.arange(H) + 0.5) / H
         # two-lens 360 camera: fall-off away from both lens axes (u = 0.25 and 0.75)
@@ -535,6 +699,7 @@ def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool
     img = 1.0 - np.exp(-1.6 * img)
     img = img / (1.0 - math.exp(-1.6))
     img = np.clip(img, 0, 1) ** (1 / 2.2)
+    img = img + 0.12 * img * (1 - img) * (2 * img - 1)  # mild S-curve, like a camera's tone curve
     if photometric:
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
         img = img + rng.normal(0.0, rng.uniform(0.006, 0.016), img.shape).astype(np.float32)
@@ -557,6 +722,45 @@ def render_pano(
     )
     image = photograph(radiance, rng, options.photometric)
     return Render(image, hits, region)
+
+
+# label image codes (see ``label_image``)
+LABEL_CODES = {
+    "own_floor": 1,
+    "other_floor": 2,
+    "ceiling": 3,
+    "wall": 4,
+    "window": 5,
+    "door_leaf": 6,
+    "furniture": 7,
+}
+
+
+def label_image(scene: sc.Scene, hits: Hits, room: int) -> np.ndarray:
+    """(H, W) uint8 semantic labels of a render: the pano's own floor, floor seen through a
+    door or opening, ceiling, wall (incl. trim and lintels), window or exterior door, door
+    leaf, furniture (sides and tops). Codes in ``LABEL_CODES``."""
+    out = np.zeros(hits.kind.shape, dtype=np.uint8)
+    floor = hits.kind == FLOOR
+    box_top = floor.copy()
+    box_top[floor] = scene.reg_kind[hits.index[floor]] == sc.BOXTOP
+    out[floor] = LABEL_CODES["other_floor"]
+    out[floor & (hits.index == room)] = LABEL_CODES["own_floor"]
+    out[box_top] = LABEL_CODES["furniture"]
+    out[hits.kind == CEILING] = LABEL_CODES["ceiling"]
+    wall = hits.kind == SEGMENT
+    material = scene.material[hits.index[wall]]
+    codes = np.full(material.shape, LABEL_CODES["wall"], dtype=np.uint8)
+    codes[material == sc.LEAF] = LABEL_CODES["door_leaf"]
+    codes[material == sc.BOX] = LABEL_CODES["furniture"]
+    # the window's glass (not its frame): the height interval of a window segment
+    seg = hits.index[wall]
+    v = (np.nonzero(wall)[0] + 0.5) / hits.kind.shape[0]
+    z = hits.camera_z + hits.distance[wall] * np.tan(cv.row_to_elevation(v))
+    glass = (material == sc.WINDOW) & (z >= scene.win_lo[seg]) & (z <= scene.win_hi[seg])
+    codes[glass] = LABEL_CODES["window"]
+    out[wall] = codes
+    return out
 
 
 def encode_jpeg(image: np.ndarray, quality: int) -> bytes:

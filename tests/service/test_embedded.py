@@ -1,0 +1,265 @@
+"""``panoplan serve``: the same flows on the embedded broker (kombu filesystem) and SQLite."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.service.conftest import (
+    BIG_OPTIONS,
+    KEY_A,
+    ROOT,
+    auth,
+    drop_dir,
+    free_port,
+    kill_inside_a_later_chunk,
+    private_dir,
+    stop_process,
+    tour_files,
+    validate_results,
+)
+
+pytestmark = pytest.mark.integration
+
+
+def serve_env(data_dir: Path, **extra: str) -> dict[str, str]:
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if not key.startswith("PANOPLAN_")  # the embedded defaults, nothing inherited
+    }
+    env.update(
+        OMP_NUM_THREADS="1",
+        PYTHONPATH=str(ROOT),
+        PANOPLAN_STALL_TIMEOUT_S="6",
+        PANOPLAN_RECONCILE_INTERVAL_S="1",
+        PANOPLAN_WORKER_HEARTBEAT_S="1",
+        PANOPLAN_WORKER_TIMEOUT_S="5",
+        PANOPLAN_VERIFY_MIN_CHUNK="4",
+        PANOPLAN_VERIFY_CHUNKS="3",
+        PANOPLAN_VERIFY_CHUNKS_PER_PROCESS="3",
+    )
+    env.update(extra)
+    return env
+
+
+class Embedded:
+    def __init__(self, folder: Path, **env: str):
+        self.port = free_port()
+        self.data_dir = folder / "data"
+        self.log = folder / "serve.log"
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "api.serve",
+                "serve",
+                "--port",
+                str(self.port),
+                "--data-dir",
+                str(self.data_dir),
+                "--concurrency",
+                "1",
+            ],
+            cwd=ROOT,
+            env=serve_env(self.data_dir, **env),
+            stdout=self.log.open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=30)
+
+    def wait_ready(self, timeout: float = 60) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert self.process.poll() is None, self.log.read_text()
+            try:
+                answer = self.client.get("/readyz")
+                if answer.status_code == 200:
+                    return answer.json()
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise TimeoutError(self.log.read_text())
+
+    def wait_state(self, job_id: str, headers: dict, timeout: float = 60) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.client.get(f"/v1/jobs/{job_id}", headers=headers).json()
+            if job["state"] in ("succeeded", "failed", "cancelled"):
+                return job
+            time.sleep(0.2)
+        raise TimeoutError(f"{job_id}: {job}")
+
+    def stop(self) -> None:
+        self.client.close()
+        # SIGTERM: uvicorn exits and serve stops its worker (warm shutdown) before it returns.
+        stop_process(self.process, grace=20)
+
+
+@pytest.fixture(scope="module")
+def embedded() -> Iterator[Embedded]:
+    folder = private_dir("embedded")
+    service = Embedded(folder)
+    try:
+        yield service
+    finally:
+        service.stop()
+        drop_dir(folder)
+
+
+def test_serve_needs_no_server_and_says_it_runs_without_keys(embedded: Embedded) -> None:
+    ready = embedded.wait_ready()
+    assert ready["checks"]["workers"]["alive"] == 1
+    log = embedded.log.read_text()
+    assert "no API keys" in log and "loopback" in log and "embedded filesystem broker" in log
+    assert (embedded.data_dir / "panoplan.db").is_file()  # SQLite by default
+    assert (embedded.data_dir / "broker" / "queue").is_dir()
+
+
+def test_one_shot_on_the_embedded_broker(embedded: Embedded, synth_tour: Path) -> None:
+    embedded.wait_ready()
+    tour = synth_tour
+    answer = embedded.client.post("/v1/jobs", files=tour_files(tour), data={"options": "{}"})
+    assert answer.status_code == 202, answer.text
+    job = embedded.wait_state(answer.json()["id"], {})
+    validate_results(embedded.client, job, tour, key="")
+
+
+def test_incremental_on_the_embedded_broker(embedded: Embedded, synth_tour: Path) -> None:
+    embedded.wait_ready()
+    tour = synth_tour
+    created = embedded.client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": {"seed": 2}}
+    )
+    assert created.status_code == 201
+    base = f"/v1/jobs/{created.json()['id']}"
+    for path in sorted((tour / "panos").iterdir()):
+        data = path.read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        put = embedded.client.put(
+            f"{base}/panos/{path.name}", content=data, headers={"Content-SHA256": sha}
+        )
+        assert put.status_code == 201
+    zind = (tour / "zind_data.json").read_bytes()
+    assert embedded.client.put(f"{base}/layouts/zind_data.json", content=zind).status_code == 201
+    assert embedded.client.post(f"{base}/commit").status_code == 202
+    job = embedded.wait_state(created.json()["id"], {})
+    validate_results(embedded.client, job, tour, key="")
+
+
+def submit_big(embedded: Embedded, tour: Path) -> str:
+    answer = embedded.client.post(
+        "/v1/jobs", files=tour_files(tour), data={"options": json.dumps(BIG_OPTIONS)}
+    )
+    assert answer.status_code == 202, answer.text
+    return answer.json()["id"]
+
+
+def wait_verify(embedded: Embedded, job_id: str, timeout: float = 60) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        job = embedded.client.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] == "running" and job["stage"] == "verify":
+            return job
+        assert job["state"] in ("queued", "running"), job
+        assert time.monotonic() < deadline, job
+        time.sleep(0.05)
+
+
+def test_cancel_on_the_embedded_broker(
+    embedded: Embedded, big_tour: Path, synth_tour: Path
+) -> None:
+    embedded.wait_ready()
+    job_id = submit_big(embedded, big_tour)
+    wait_verify(embedded, job_id)
+    time.sleep(0.3)
+    cancelled = embedded.client.post(f"/v1/jobs/{job_id}/cancel").json()
+    assert cancelled["state"] == "cancelled" and cancelled["stages"]["verify"]["progress"] < 1
+    # The worker (one process) is free again at once: the next job starts within a couple
+    # of seconds, not after the seconds of verification the cancelled job had left.
+    cancelled_at = time.monotonic()
+    next_id = embedded.client.post("/v1/jobs", files=tour_files(synth_tour)).json()["id"]
+    while embedded.client.get(f"/v1/jobs/{next_id}").json()["state"] == "queued":
+        assert time.monotonic() - cancelled_at < 3.0, "the cancelled stage still holds the worker"
+        time.sleep(0.05)
+    done = embedded.wait_state(next_id, {}, timeout=60)
+    validate_results(embedded.client, done, synth_tour, key="")
+    work = embedded.data_dir / "jobs" / job_id / "out" / ".work"
+    assert not (work / "verify.pkl").exists()
+    assert embedded.client.get(f"/v1/jobs/{job_id}").json()["state"] == "cancelled"
+
+
+def test_serve_refuses_other_interfaces_without_keys(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "api.serve",
+            "serve",
+            "--host",
+            "0.0.0.0",
+            "--port",
+            str(free_port()),
+            "--data-dir",
+            str(tmp_path / "d"),
+        ],
+        cwd=ROOT,
+        env=serve_env(tmp_path / "d"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert "without API keys" in result.stderr and "PANOPLAN_API_KEYS_FILE" in result.stderr
+
+
+def test_serve_with_keys_requires_them(tmp_path: Path) -> None:
+    keys = tmp_path / "keys"
+    keys.write_text(f"alice:{KEY_A}\n")
+    service = Embedded(tmp_path, PANOPLAN_API_KEYS_FILE=str(keys))
+    try:
+        service.wait_ready()
+        assert service.client.get("/v1/jobs").status_code == 401
+        assert service.client.get("/v1/jobs", headers=auth()).status_code == 200
+        assert "no API keys" not in service.log.read_text()
+    finally:
+        service.stop()
+    assert service.process.returncode is not None
+
+
+def children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def test_serve_restarts_a_killed_worker_and_the_job_finishes(
+    embedded: Embedded, big_tour: Path
+) -> None:
+    embedded.wait_ready()
+    job_id = submit_big(embedded, big_tour)
+    running = wait_verify(embedded, job_id)
+    [worker] = children(embedded.process.pid)
+    kill_inside_a_later_chunk(
+        running,
+        lambda: embedded.client.get(f"/v1/jobs/{job_id}").json(),
+        lambda: os.killpg(worker, signal.SIGKILL),  # the worker and its pool, mid-chunk
+    )
+    job = embedded.wait_state(job_id, {}, timeout=120)
+    assert job["state"] == "succeeded", job
+    assert "restarting it" in embedded.log.read_text()
+    assert children(embedded.process.pid) != [worker]
+    results = validate_results(embedded.client, job, big_tour, key="")
+    assert job["stages"]["verify"]["count"] == job["stages"]["hypotheses"]["count"]
+    assert len(results["alignments"]) == job["stages"]["hypotheses"]["count"]

@@ -1,0 +1,381 @@
+"""The service over real HTTP: uvicorn on loopback, Celery worker processes, a real Redis.
+
+The stack of the first tests is shared by the module (starting processes is the
+slow part); the crash tests (SIGKILL'd worker, Redis restart) get their own.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import http.server
+import json
+import shutil
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.service.conftest import (
+    BIG_OPTIONS,
+    KEY_A,
+    KEY_B,
+    Database,
+    RedisServer,
+    Service,
+    auth,
+    decode_png,
+    drop_dir,
+    jpeg_bytes,
+    kill_inside_a_later_chunk,
+    private_dir,
+    tour_files,
+    validate_results,
+)
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def stack() -> Iterator[Service]:
+    folder = private_dir("stack")
+    database = Database(folder)
+    redis = RedisServer(folder)
+    redis.start()
+    service = Service(folder / "svc", redis.url, database.url)
+    try:
+        service.start_api()
+        service.start_worker(concurrency=2)
+        service.wait_ready(60)
+        yield service
+    finally:
+        service.stop()
+        redis.stop()
+        database.drop()
+        drop_dir(folder)
+
+
+def submit(
+    service: Service, tour: Path, options: dict | None = None, key: str = KEY_A, **data
+) -> dict:
+    answer = service.client.post(
+        "/v1/jobs",
+        files=tour_files(tour),
+        data={"options": json.dumps(options or {}), **data},
+        headers=auth(key),
+    )
+    assert answer.status_code == 202, answer.text
+    return answer.json()
+
+
+def get_job(service: Service, job_id: str) -> dict:
+    return service.client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+
+
+def wait_stage(service: Service, job_id: str, stage: str, timeout: float = 30) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = service.client.get(f"/v1/jobs/{job_id}", headers=auth()).json()
+        if job["state"] == "running" and job["stage"] == stage:
+            return job
+        assert job["state"] in ("queued", "running"), job
+        time.sleep(0.1)
+    raise TimeoutError(f"job {job_id} never ran {stage}")
+
+
+def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
+    job = submit(stack, synth_tour, {"seed": 1, "layouts": "gt"})
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    results = validate_results(stack.client, job, synth_tour)
+    assert job["stages"]["verify"]["count"] == len(results["alignments"]) > 0
+    assert results["report"]["hypotheses"]
+    best = results["alignments"][0]
+    preview = stack.client.get(
+        f"/v1/jobs/{job['id']}/alignments/{best['id']}/preview.png", headers=auth()
+    )
+    assert preview.status_code == 200 and preview.headers["content-type"] == "image/png"
+    height, width = decode_png(preview.content).shape[:2]
+    assert width > height > 0  # floor | ceiling side by side
+    assert stack.client.get(f"/v1/jobs/{job['id']}", headers=auth(KEY_B)).status_code == 404
+    answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.png", headers=auth(KEY_B))
+    assert answer.status_code == 404
+    metrics = stack.client.get("/metrics").text
+    assert 'panoplan_stage_duration_seconds_count{stage="verify"}' in metrics
+    assert "panoplan_workers_alive 1" in metrics
+
+
+def test_progress_is_reported_while_it_runs(stack: Service, big_tour: Path) -> None:
+    job = submit(stack, big_tour, BIG_OPTIONS)
+    progress, stages = [], set()
+    per_stage: dict[str, list[float]] = {}
+    while job["state"] not in ("succeeded", "failed"):
+        time.sleep(0.1)
+        job = get_job(stack, job["id"])
+        progress.append(job["progress"])
+        stages.add(job["stage"])
+        for name, stage in job["stages"].items():
+            per_stage.setdefault(name, []).append(stage["progress"])
+    assert job["state"] == "succeeded", job
+    assert progress == sorted(progress), "overall progress never goes back"
+    assert len({p for p in progress if 0 < p < 1}) >= 5, progress
+    assert {"bev", "verify"} <= stages, stages
+    for name, values in per_stage.items():
+        assert values == sorted(values), (name, values)
+    # The real stages report as they go: bev per pano, verify per finished chunk.
+    for name in ("bev", "verify"):
+        assert any(0 < p < 1 for p in per_stage[name]), (name, per_stage[name])
+    assert all(s["seconds"] >= 0 for s in job["stages"].values())
+    validate_results(stack.client, job, big_tour)
+
+
+def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
+    options = {"layouts": "horizon_net"}
+    created = stack.client.post(
+        "/v1/jobs", json={"upload": "incremental", "options": options}, headers=auth()
+    )
+    assert created.status_code == 201
+    base = f"/v1/jobs/{created.json()['id']}"
+    for path in sorted((synth_tour / "panos").iterdir()):
+        data = path.read_bytes()
+        answer = stack.client.put(
+            f"{base}/panos/{path.name}",
+            content=data,
+            headers={**auth(), "Content-SHA256": hashlib.sha256(data).hexdigest()},
+        )
+        assert answer.status_code == 201, answer.text
+    # A retried PUT (flaky network) replaces, never duplicates.
+    first = sorted((synth_tour / "panos").iterdir())[0]
+    again = stack.client.put(
+        f"{base}/panos/{first.name}", content=first.read_bytes(), headers=auth()
+    )
+    assert again.status_code == 200
+    assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 422  # no layouts yet
+    for path in sorted((synth_tour / "horizon_net").iterdir()):
+        answer = stack.client.put(
+            f"{base}/layouts/{path.name}", content=path.read_bytes(), headers=auth()
+        )
+        assert answer.status_code == 201 and answer.json()["path"] == f"horizon_net/{path.name}"
+    count = len(list((synth_tour / "panos").iterdir()))
+    assert stack.client.get(f"{base}/panos", headers=auth()).json()["count"] == count
+    assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 202
+    job = stack.wait_state(created.json()["id"], ("succeeded", "failed"), 90)
+    validate_results(stack.client, job, synth_tour)
+    assert job["options"] == options
+
+
+def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_path: Path) -> None:
+    tour = tmp_path / "tour"
+    shutil.copytree(synth_tour, tour)
+    (tour / "zind_data.json").write_text('{"not_merger": {}}')
+    job = submit(stack, tour)
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 30)
+    assert job["state"] == "failed"
+    assert job["error"]["code"] == "invalid_tour" and job["error"]["stage"] == "layout"
+    assert "zind_data.json" in job["error"]["message"] and "merger" in job["error"]["message"]
+    answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.geojson", headers=auth())
+    assert answer.status_code == 409 and answer.json()["error"]["code"] == "not_ready"
+
+
+def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, big_tour: Path) -> None:
+    job = submit(stack, big_tour, BIG_OPTIONS)
+    wait_stage(stack, job["id"], "verify", 60)
+    time.sleep(0.3)
+    log = stack.logs / "worker0.log"
+    cancelled_before = log.read_text().count("'cancelled'")
+    started = time.monotonic()
+    answer = stack.client.post(f"/v1/jobs/{job['id']}/cancel", headers=auth())
+    assert answer.status_code == 200 and answer.json()["state"] == "cancelled"
+    assert answer.json()["stages"]["verify"]["progress"] < 1.0
+    work = stack.data_dir / "jobs" / job["id"] / "out" / ".work"
+    # The running verification chunks stop within a second or two (the watchdog polls every
+    # 0.5 s), long before the seconds of real verification left would have ended.
+    while (
+        log.read_text().count("'cancelled'") == cancelled_before and time.monotonic() - started < 10
+    ):
+        time.sleep(0.1)
+    assert time.monotonic() - started < 3.0, "the running stage was not stopped promptly"
+    time.sleep(5.0)  # past the time the whole verification would have needed here
+    assert not (work / "verify.pkl").exists(), "the cancelled stage must not have finished"
+    assert (work / "hypotheses.pkl").exists()
+    kept = {s: answer.json()["stages"][s]["seconds"] for s in ("layout", "bev", "hypotheses")}
+    assert get_job(stack, job["id"])["state"] == "cancelled"
+
+    # Restart resumes at the first unfinished stage (verify), keeping the earlier stages' work.
+    restarted = stack.client.post(f"/v1/jobs/{job['id']}/restart", headers=auth())
+    assert restarted.status_code == 202
+    done = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    assert done["state"] == "succeeded", done
+    for stage, seconds in kept.items():
+        assert done["stages"][stage]["seconds"] == seconds, stage  # not run again
+    assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
+    validate_results(stack.client, done, big_tour)
+
+
+class Receiver(http.server.BaseHTTPRequestHandler):
+    calls: list[dict] = []
+    fail_first = 2
+
+    def do_POST(self) -> None:  # noqa: N802
+        body = json.loads(self.rfile.read(int(self.headers["content-length"])))
+        Receiver.calls.append(body)
+        status = 500 if len(Receiver.calls) <= Receiver.fail_first else 204
+        self.send_response(status)
+        self.end_headers()
+
+    def log_message(self, *args) -> None:  # noqa: ANN002
+        return None
+
+
+def test_webhook_is_retried_until_delivered(stack: Service, synth_tour: Path) -> None:
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Receiver)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        Receiver.calls = []
+        url = f"http://127.0.0.1:{server.server_address[1]}/hook"
+        job = submit(stack, synth_tour, webhook=url)
+        stack.wait_state(job["id"], ("succeeded",), 60)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            record = stack.client.get(f"/v1/jobs/{job['id']}", headers=auth()).json()
+            if record["webhook"]["delivered_at"]:
+                break
+            time.sleep(0.2)
+        assert record["webhook"]["delivered_at"] and record["webhook"]["attempts"] == 3
+        assert len(Receiver.calls) == 3  # two refused, one delivered, and no more
+        assert Receiver.calls[-1]["event"] == "job.succeeded"
+        assert Receiver.calls[-1]["job"]["id"] == job["id"]
+        time.sleep(1.0)
+        assert len(Receiver.calls) == 3
+    finally:
+        server.shutdown()
+
+
+def test_ten_concurrent_jobs_all_finish(stack: Service, synth_tour: Path) -> None:
+    tour = synth_tour
+    ids = [submit(stack, tour)["id"] for _ in range(10)]
+    jobs = [stack.wait_state(job_id, ("succeeded", "failed"), 120) for job_id in ids]
+    assert [j["state"] for j in jobs] == ["succeeded"] * 10
+    for job in jobs[:3]:
+        validate_results(stack.client, job, tour)
+    listed = stack.client.get(
+        "/v1/jobs", params={"state": "succeeded", "limit": 500}, headers=auth()
+    ).json()
+    assert set(ids) <= {j["id"] for j in listed["jobs"]}
+
+
+def test_limits_over_http(stack: Service) -> None:
+    big = {"panos": ("a.jpg", b"\xff\xd8\xff" + b"\0" * 10, "image/jpeg")}
+    answer = stack.client.post("/v1/jobs", files=big, headers=auth())
+    assert answer.status_code == 422 and answer.json()["error"]["code"] == "undecodable_image"
+    answer = stack.client.post(
+        "/v1/jobs", files={"panos": ("a.jpg", jpeg_bytes(), "image/jpeg")}, headers={}
+    )
+    assert answer.status_code == 401
+
+
+# --- crashes -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def own_stack(tmp_path: Path) -> Iterator[tuple[Service, RedisServer]]:
+    database = Database(tmp_path)
+    redis = RedisServer(tmp_path)
+    redis.start()
+    service = Service(tmp_path / "svc", redis.url, database.url)
+    try:
+        service.start_api()
+        yield service, redis
+    finally:
+        service.stop()
+        redis.stop()
+        database.drop()
+
+
+def test_worker_killed_mid_verification_and_the_job_still_finishes(
+    own_stack: tuple[Service, RedisServer], big_tour: Path
+) -> None:
+    service, _redis = own_stack
+    worker = service.start_worker(concurrency=1)
+    service.wait_ready(60)
+    job = submit(service, big_tour, BIG_OPTIONS)
+    running = wait_stage(service, job["id"], "verify", 60)
+    killed = kill_inside_a_later_chunk(
+        running, lambda: get_job(service, job["id"]), lambda: service.kill_worker(worker)
+    )
+    assert get_job(service, job["id"])["state"] == "running"
+    service.start_worker(concurrency=1)
+    done = service.wait_state(job["id"], ("succeeded", "failed"), 120)
+    assert done["state"] == "succeeded", done
+    results = validate_results(service.client, done, big_tour)
+    # The new worker ran the killed chunk again (and only the chunks not yet counted) ...
+    received = [
+        sum(
+            "panoplan.verify_chunk[" in line and line.endswith("] received")
+            for line in (service.logs / f"worker{i}.log").read_text().splitlines()
+        )
+        for i in (0, 1)
+    ]
+    chunks = done["stages"]["verify"]["chunks"]
+    assert chunks >= 2 and killed["stages"]["verify"]["progress"] > 0
+    assert received[1] > 0 and sum(received) > chunks, (received, chunks)
+    # ... and every hypothesis was scored exactly once, although one chunk ran twice.
+    assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
+    assert len(results["alignments"]) == done["stages"]["hypotheses"]["count"]
+
+
+def test_redis_restarted_mid_job_and_the_job_still_finishes(
+    own_stack: tuple[Service, RedisServer], big_tour: Path
+) -> None:
+    service, redis = own_stack
+    service.start_worker(concurrency=1)
+    service.wait_ready(60)
+    tour = big_tour
+    job = submit(service, tour, BIG_OPTIONS)
+    queued = submit(service, tour, BIG_OPTIONS)  # waits in the queue behind the first's steps
+    wait_stage(service, job["id"], "verify", 60)
+    redis.stop()  # no persistence: every queued message is gone
+    time.sleep(1.5)
+    redis.start()
+    # Restarting the API loses nothing either: the records are in the database.
+    service.api.terminate()
+    service.api.wait()
+    service.start_api()
+    for job_id in (job["id"], queued["id"]):
+        done = service.wait_state(job_id, ("succeeded", "failed"), 120)
+        assert done["state"] == "succeeded", done
+        validate_results(service.client, done, tour)
+
+
+def test_a_stage_past_its_soft_time_limit_fails_the_job(
+    tmp_path: Path, big_tour: Path, synth_tour: Path
+) -> None:
+    database = Database(tmp_path)
+    service = Service(
+        tmp_path / "svc",
+        None,  # the embedded broker: this test needs no Redis
+        database.url,
+        # The big tour's stages before verify take about a second each here; its
+        # verification, in one chunk, about 5 s: only verify runs past 3 s.
+        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="3",
+        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="6",
+        PANOPLAN_VISIBILITY_TIMEOUT_S="12",
+        PANOPLAN_VERIFY_CHUNKS="1",
+    )
+    try:
+        service.start_api()
+        service.start_worker(concurrency=1)
+        service.wait_ready(60)
+        job = submit(service, big_tour, BIG_OPTIONS)
+        done = service.wait_state(job["id"], ("succeeded", "failed"), 60)
+        assert done["state"] == "failed", done
+        assert done["error"]["code"] == "stage_timeout" and done["error"]["stage"] == "verify"
+        assert "PANOPLAN_STAGE_SOFT_TIME_LIMIT_S" in done["error"]["message"]
+        assert not (service.data_dir / "jobs" / job["id"] / "out" / ".work" / "verify.pkl").exists()
+        # The worker is still there for the next job.
+        quick = submit(service, synth_tour)
+        assert service.wait_state(quick["id"], ("succeeded", "failed"), 60)["state"] == "succeeded"
+    finally:
+        service.stop()
+        database.drop()
