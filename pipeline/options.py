@@ -21,7 +21,8 @@ class ReconstructOptions(BaseModel):
     )
     verifier: Literal["oracle", "geometric", "onnx"] | None = Field(
         None,
-        description="Alignment verifier; default: onnx when models/verifier.onnx exists, else geometric.",
+        description="Alignment verifier; default: onnx when a model is named or the shipped "
+        "models/verifier.onnx meets its validation targets (see its card), else geometric.",
     )
     model: str | None = Field(None, description="ONNX verifier model file (verifier=onnx).")
     threshold: float | None = Field(

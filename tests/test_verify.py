@@ -144,3 +144,16 @@ def test_geometric_verifier_ranks_right_alignments_first(tmp_path):
         iou[same_room_right], 1.0, atol=0.02
     )  # the same room, placed exactly
     assert (iou[labels & (hypotheses.rotation_case == 180)] < 0.01).all()  # rooms side by side
+
+
+def test_a_model_is_the_default_only_once_it_meets_its_targets(tmp_path):
+    from pipeline.verify import model_is_default_grade
+
+    model = tmp_path / "verifier.onnx"
+    model.write_bytes(b"")
+    for precision, recall, expected in ((0.93, 0.91, True), (0.90, 0.51, False)):
+        card = {"metrics": {"validation": {"precision": precision, "recall": recall}}}
+        model.with_suffix(".json").write_text(json.dumps(card))
+        assert model_is_default_grade(model) is expected
+    model.with_suffix(".json").write_text("{}")
+    assert not model_is_default_grade(model)
