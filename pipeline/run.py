@@ -155,18 +155,14 @@ def run_stage(
     value = _compute(stage, Path(tour_dir), workspace, options, progress)
     seconds = time.perf_counter() - start
     result = StageResult(stage, seconds, _stage_count(stage, value))
-    if stage == "layout":
-        workspace.work_dir.mkdir(parents=True, exist_ok=True)
-    if stage != "export":
-        workspace.save(stage, value)
     timings = workspace.load("timings") if workspace.done("timings") else {}
     timings[stage] = {"seconds": round(seconds, 4), "count": result.count}
-    workspace.save("timings", timings)
     if stage == "export":
         # The report written by the stage could not know the stage's own time yet.
         value["stages"] = timings
         atomic_write_json(workspace.out_dir / "report.json", value)
-        workspace.save(stage, value)
+    workspace.save("timings", timings)
+    workspace.save(stage, value)  # last: a stage counts as done once everything it owes is on disk
     progress(stage, 1.0)
     return result
 
