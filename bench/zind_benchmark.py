@@ -32,6 +32,9 @@ CONFIGS = {
     "horizon_net+oracle": ("horizon_net", "oracle", (95.0, 0.6, 0.09, 0.90)),
     "gt+geometric": ("gt", "geometric", None),
     "horizon_net+geometric": ("horizon_net", "geometric", None),
+    # Issue 5's targets for the learned verifier: localization and IoU only.
+    "gt+onnx": ("gt", "onnx", (80.0, None, None, 0.75)),
+    "horizon_net+onnx": ("horizon_net", "onnx", (57.0, None, None, 0.45)),
 }
 SALVE_OWN_CODE = {  # SALVe's own code on this tour with the same oracle (issue 2)
     "gt+oracle": "31/32, 0.06 deg, 0.061 m, IoU 0.936",
@@ -113,17 +116,17 @@ def main() -> int:
         )
         if targets:
             loc, rot, trans, iou = targets
-            checks = [
-                ("localized", row["localized_pct"] >= loc, f">= {loc} %"),
-                ("median rotation", row["rotation_deg"][1] <= rot, f"<= {rot} deg"),
-                ("median translation", row["translation_m"][1] <= trans, f"<= {trans} m"),
-                ("IoU", row["iou"] >= iou, f">= {iou}"),
-            ]
-            print(
-                "targets: "
-                + ", ".join(f"{n} {t} {'MET' if ok else 'MISSED'}" for n, ok, t in checks)
-            )
-            print(f"SALVe's own code: {SALVE_OWN_CODE[name]}")
+            checks = [("localized", row["localized_pct"] >= loc, f">= {loc} %")]
+            if rot is not None:
+                checks.append(("median rotation", row["rotation_deg"][1] <= rot, f"<= {rot} deg"))
+                checks.append(
+                    ("median translation", row["translation_m"][1] <= trans, f"<= {trans} m")
+                )
+            checks.append(("IoU", row["iou"] >= iou, f">= {iou}"))
+            verdicts = ", ".join(f"{n} {t} {'MET' if ok else 'MISSED'}" for n, ok, t in checks)
+            print(f"targets: {verdicts}")
+            if name in SALVE_OWN_CODE:
+                print(f"SALVe's own code: {SALVE_OWN_CODE[name]}")
         print(PAPER[layouts])
         if verifier == "geometric":
             ok = row["wall_s"] <= 60 and row["peak_rss_mb"] <= 2048
