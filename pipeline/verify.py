@@ -114,6 +114,7 @@ class ModelCard:
     mean: float
     std: float
     threshold: float
+    door_resolution_m: float | None = None  # for door_* channels
 
     @staticmethod
     def read(model_path: Path) -> ModelCard:
@@ -135,6 +136,9 @@ class ModelCard:
                 mean=float(spec.get("mean", 0.0)),
                 std=float(spec.get("std", 1.0)),
                 threshold=float(card.get("threshold", 0.5)),
+                door_resolution_m=(
+                    float(spec["door_resolution_m"]) if "door_resolution_m" in spec else None
+                ),
             )
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise TourError(f"{card_path}: malformed model card ({error!r})") from None
@@ -149,6 +153,19 @@ def file_sha256(path: Path) -> str:
 
 
 VIEWS = ("floor_a", "floor_b", "ceiling_a", "ceiling_b", "floor_mask_a", "floor_mask_b")
+#: The same views, finer, on a crop centred on pano a's matched W/D/O (``door_resolution_m``).
+DOOR_VIEWS = tuple(f"door_{view}" for view in VIEWS)
+DEFAULT_DOOR_RESOLUTION_M = 0.05
+
+
+def wdo_centres(hypotheses: Hypotheses, layouts: dict) -> np.ndarray:
+    """(n, 2) centre of pano a's matched W/D/O, in pano a's frame (metres)."""
+    ids = hypotheses.pano_ids
+    out = np.zeros((len(hypotheses), 2))
+    for k in range(len(hypotheses)):
+        wdo = layouts[ids[hypotheses.pano_a[k]]].wdos[int(hypotheses.wdo_a[k])]
+        out[k] = (np.asarray(wdo.start, float) + np.asarray(wdo.end, float)) / 2.0
+    return out
 
 
 def verifier_inputs(
@@ -157,35 +174,50 @@ def verifier_inputs(
     size: int,
     resolution_m: float,
     channels: list[str],
+    layouts: dict | None = None,
+    door_resolution_m: float | None = None,
 ) -> np.ndarray:
     """(n, 3 * len(channels) or 1 per mask, size, size) float32 in [0, 1]: each hypothesis's aligned views.
 
     Views a are pano a's BEVs resampled to (size, resolution); views b are pano
-    b's BEVs warped by aTb into a's frame. Colour views are RGB.
+    b's BEVs warped by aTb into a's frame. Colour views are RGB. ``door_*`` views
+    are the same at ``door_resolution_m``, centred on pano a's matched W/D/O
+    (its centre from ``layouts``, the tour's layouts, which they need).
     """
-    unknown = [c for c in channels if c not in VIEWS]
+    unknown = [c for c in channels if c not in VIEWS + DOOR_VIEWS]
     if unknown:
-        raise TourError(f"model card: unknown input channel(s) {unknown}; known: {list(VIEWS)}")
+        raise TourError(
+            f"model card: unknown input channel(s) {unknown}; known: {list(VIEWS + DOOR_VIEWS)}"
+        )
+    door = any(c.startswith("door_") for c in channels)
+    if door and layouts is None:
+        raise TourError("verifier inputs: door_* channels need the tour's layouts")
+    door_resolution = float(door_resolution_m or DEFAULT_DOOR_RESOLUTION_M)
+    centres = wdo_centres(hypotheses, layouts) if door else None
     ids = hypotheses.pano_ids
     # Each pano's planes are first area-downsampled once to twice the output
     # resolution: warping the 0.02 m BEV straight to a coarse grid would alias its
     # texture (one source pixel in 7), and warping a small source is faster.
-    work_resolution = resolution_m / 2.0
-    small_cache: dict[tuple[str, str], np.ndarray] = {}
-    own_cache: dict[tuple[str, str], np.ndarray] = {}
+    small_cache: dict[tuple[str, str, float], np.ndarray] = {}
+    own_cache: dict[tuple, np.ndarray] = {}
 
-    def small(pano: str, attribute: str) -> np.ndarray:
-        key = (pano, attribute)
+    def small(pano: str, attribute: str, work_resolution: float) -> np.ndarray:
+        key = (pano, attribute, work_resolution)
         if key not in small_cache:
             bev = bevs[pano]
             source = getattr(bev, attribute)
-            side = max(1, int(round(source.shape[0] * bev.resolution_m / work_resolution)))
-            small_cache[key] = cv2.resize(source, (side, side), interpolation=cv2.INTER_AREA)
+            if work_resolution <= bev.resolution_m * 1.25:
+                small_cache[key] = source  # already about as fine: no resampling
+            else:
+                side = max(1, int(round(source.shape[0] * bev.resolution_m / work_resolution)))
+                small_cache[key] = cv2.resize(source, (side, side), interpolation=cv2.INTER_AREA)
         return small_cache[key]
 
-    def small_resolution(pano: str, attribute: str) -> float:
+    def warp(pano: str, attribute: str, pose: np.ndarray, resolution: float) -> np.ndarray:
+        source = small(pano, attribute, resolution / 2.0)
         bev = bevs[pano]
-        return bev.resolution_m * getattr(bev, attribute).shape[0] / small(pano, attribute).shape[0]
+        source_resolution = bev.resolution_m * getattr(bev, attribute).shape[0] / source.shape[0]
+        return bev_lib.warp_to(source, pose, source_resolution, size, resolution)
 
     widths = [1 if "mask" in c else 3 for c in channels]
     offsets = np.cumsum([0, *widths])
@@ -194,26 +226,19 @@ def verifier_inputs(
     for k in range(len(hypotheses)):
         a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
         for channel, start, width in zip(channels, offsets, widths, strict=False):
-            attribute, side = channel.rsplit("_", 1)
+            fine = channel.startswith("door_")
+            attribute, side = channel.removeprefix("door_").rsplit("_", 1)
+            resolution = door_resolution if fine else resolution_m
+            # A crop centred on c in a's frame is the frame a moved by c (no rotation).
+            centre = centres[k] if fine else np.zeros(2)
             if side == "a":
-                key = (a, attribute)
+                key = (a, attribute, int(hypotheses.wdo_a[k])) if fine else (a, attribute)
                 if key not in own_cache:
-                    own_cache[key] = bev_lib.warp_to(
-                        small(a, attribute),
-                        np.zeros(3),
-                        small_resolution(a, attribute),
-                        size,
-                        resolution_m,
-                    )
+                    own_cache[key] = warp(a, attribute, np.array([*-centre, 0.0]), resolution)
                 view = own_cache[key]
             else:
-                view = bev_lib.warp_to(
-                    small(b, attribute),
-                    hypotheses.aTb[k],
-                    small_resolution(b, attribute),
-                    size,
-                    resolution_m,
-                )
+                pose = np.array([*(hypotheses.aTb[k, :2] - centre), hypotheses.aTb[k, 2]])
+                view = warp(b, attribute, pose, resolution)
             if width == 3:
                 out[k, start : start + 3] = view[..., ::-1].transpose(2, 0, 1)
             else:
@@ -278,6 +303,8 @@ class OnnxVerifier:
                 self.card.size,
                 self.card.resolution_m,
                 self.card.channels,
+                layouts=None if tour is None else tour.layouts,
+                door_resolution_m=self.card.door_resolution_m,
             )
             inputs = (inputs - self.card.mean) / self.card.std
             logits = self.session.run(None, {self.card.input_name: inputs})[0]

@@ -50,10 +50,12 @@ def tour_seeds(data: dict) -> dict[str, list[int]]:
     """Seeds of the training and validation tours: disjoint, split by tour."""
     first = int(data["first_seed"])
     n_train, n_val = int(data["train_tours"]), int(data["val_tours"])
-    return {
-        "train": list(range(first, first + n_train)),
-        "val": list(range(first + n_train, first + n_train + n_val)),
-    }
+    # The held-out tours follow the training ones unless the config places them.
+    first_val = int(data.get("val_first_seed", first + n_train))
+    train = list(range(first, first + n_train))
+    val = list(range(first_val, first_val + n_val))
+    assert not set(train) & set(val), "training and held-out tours must be disjoint"
+    return {"train": train, "val": val}
 
 
 def synth_options(seed: int, data: dict):
@@ -137,7 +139,8 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     tour_dir = Path(data["cache_dir"]) / "tours" / f"tour_{seed}"
-    generate_tour(tour_dir, synth_options(seed, data))
+    if not (tour_dir / "zind_data.json").is_file():  # a tour rendered beforehand is reused
+        generate_tour(tour_dir, synth_options(seed, data))
     rng = np.random.default_rng([seed, 91])
     rows: dict[str, list[np.ndarray]] = {
         k: [] for k in ("x", "y", "source", "kind", "wdo_type", "rotation_case", "pair")
@@ -173,7 +176,8 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
             if not len(part):
                 continue
             x = verifier_inputs(part, bevs, int(spec["size"]), float(spec["resolution_m"]),
-                                list(spec["channels"]))  # fmt: skip
+                                list(spec["channels"]), layouts=tour.layouts,
+                                door_resolution_m=spec.get("door_resolution_m"))  # fmt: skip
             rows["x"].append(np.round(x * 255.0).astype(np.uint8))
             rows["y"].append(part_labels.astype(bool))
             rows["source"].append(np.full(len(part), source_index, np.int8))

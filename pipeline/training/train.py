@@ -31,7 +31,9 @@ from pipeline.verify import file_sha256
 
 # Channel layout of the cached inputs (the config's channel order): which
 # colour channels belong to pano a and pano b, for photometric jitter per camera.
-COLOUR = {"floor": 3, "ceiling": 3}
+COLOUR = {"floor": 3, "ceiling": 3, "door_floor": 3, "door_ceiling": 3}
+# The input spec as the model card records it (door_resolution_m only for door_* channels).
+CARD_INPUT_KEYS = ("name", "size", "resolution_m", "door_resolution_m", "channels", "mean", "std")
 
 
 def side_channels(channels: list[str]) -> dict[str, list[int]]:
@@ -110,13 +112,25 @@ def predict(net: torch.nn.Module, x: np.ndarray, spec: dict, batch: int = 256) -
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def epoch_indices(y: np.ndarray, positive_fraction: float, seed: int, epoch: int) -> np.ndarray:
-    """One epoch's sample order: len(y) draws, ``positive_fraction`` of them positives."""
+def epoch_indices(
+    y: np.ndarray,
+    positive_fraction: float,
+    seed: int,
+    epoch: int,
+    positive_weight: np.ndarray | None = None,
+) -> np.ndarray:
+    """One epoch's sample order: len(y) draws, ``positive_fraction`` of them positives.
+
+    ``positive_weight`` (per sample) makes some positives likelier draws than others.
+    """
     rng = np.random.default_rng([seed, 5, epoch])
     positives, negatives = np.flatnonzero(y), np.flatnonzero(~y)
     n_pos = int(round(positive_fraction * len(y)))
+    p = None
+    if positive_weight is not None:
+        p = positive_weight[positives] / positive_weight[positives].sum()
     order = np.concatenate(
-        [rng.choice(positives, n_pos, replace=True), rng.choice(negatives, len(y) - n_pos)]
+        [rng.choice(positives, n_pos, replace=True, p=p), rng.choice(negatives, len(y) - n_pos)]
     )
     return rng.permutation(order)
 
@@ -135,6 +149,9 @@ def train(config: dict, log=print) -> dict:
         f"val: {len(val_data['y'])} hypotheses, {int(val_data['y'].sum())} positives"
     )
     x_train = torch.from_numpy(train_data["x"])
+    # Cross-wall (rotation case 180) positives are rarer and harder: drawn more often.
+    case_180_weight = float(tcfg.get("case_180_positive_weight", 1.0))
+    positive_weight = np.where(train_data["rotation_case"] == 180, case_180_weight, 1.0)
     sides = side_channels(spec["channels"])
 
     net = build(config)
@@ -176,7 +193,9 @@ def train(config: dict, log=print) -> dict:
     first_step = step
     while step < total_steps:
         epoch, within = divmod(step, steps_per_epoch)
-        order = epoch_indices(y_train, float(tcfg["positive_fraction"]), seed, epoch)
+        order = epoch_indices(
+            y_train, float(tcfg["positive_fraction"]), seed, epoch, positive_weight
+        )
         net.train()
         running = []
         for k in range(within, steps_per_epoch):
@@ -266,7 +285,13 @@ def equivalence_check(net: torch.nn.Module, path: Path, x_uint8: np.ndarray, spe
     return result
 
 
-def finish(config: dict, result: dict, model_path: Path, log=print) -> dict:
+def finish(
+    config: dict,
+    result: dict,
+    model_path: Path,
+    log=print,
+    config_path: Path = Path("configs/verifier.json"),
+) -> dict:
     spec, tcfg = config["input"], config["train"]
     net = build(config)
     net.load_state_dict(torch.load(result["best"], weights_only=True))
@@ -299,7 +324,7 @@ def finish(config: dict, result: dict, model_path: Path, log=print) -> dict:
     seeds = dataset.tour_seeds(config["data"])
     card = {
         "sha256": file_sha256(model_path),
-        "input": {k: spec[k] for k in ("name", "size", "resolution_m", "channels", "mean", "std")},
+        "input": {k: spec[k] for k in CARD_INPUT_KEYS if k in spec},
         "output": "logits (n, 2); softmax, class 1 = the alignment is right",
         "threshold": round(float(threshold), 4),
         "threshold_rule": rule,
@@ -314,8 +339,8 @@ def finish(config: dict, result: dict, model_path: Path, log=print) -> dict:
             "onnx_bytes": model_path.stat().st_size,
         },
         "recipe": {
-            "config": "configs/verifier.json",
-            "command": "python -m pipeline.training.train --config configs/verifier.json",
+            "config": str(config_path),
+            "command": f"python -m pipeline.training.train --config {config_path}",
             "data": config["data"],
             "train_tour_seeds": [seeds["train"][0], seeds["train"][-1]],
             "val_tour_seeds": [seeds["val"][0], seeds["val"][-1]],
@@ -352,7 +377,7 @@ def main(argv: list[str] | None = None) -> None:
         print(time.strftime("%H:%M:%S"), message, flush=True)
 
     result = train(config, log)
-    finish(config, result, args.model, log)
+    finish(config, result, args.model, log, config_path=args.config)
 
 
 if __name__ == "__main__":
