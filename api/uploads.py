@@ -23,6 +23,7 @@ import numpy as np
 
 from api.core.config import Settings
 from api.errors import ApiError
+from pipeline import files
 
 PANO_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.(jpg|jpeg|png)$", re.IGNORECASE)
 LAYOUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.json$", re.IGNORECASE)
@@ -210,11 +211,7 @@ def file_sha256(path: Path) -> str:
     key = _file_key(path)
     digest = _digests.get(key)
     if digest is None:
-        hasher = hashlib.sha256()
-        with path.open("rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                hasher.update(block)
-        digest = _digests[key] = hasher.hexdigest()
+        digest = _digests[key] = files.file_sha256(path)
     return digest
 
 

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
+from pipeline.run import STAGES  # noqa: E402
 
 
 def generate(n: int, layouts: str, seed: int, size: tuple[int, int], tour: Path) -> dict:

@@ -9,7 +9,10 @@ import cv2
 import numpy as np
 from shapely.geometry import shape
 
-WDO_KINDS = ("door", "window", "opening")
+from pipeline.conventions import WDO_TYPES
+from pipeline.export import OUTPUT_FILES
+
+WDO_KINDS = WDO_TYPES
 ALIGNMENT_FIELDS = (
     "id", "pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "relative_pose",
     "score", "accepted", "decision",
@@ -139,7 +142,7 @@ def validate_report(data: dict) -> None:
 def validate_outputs(out_dir: Path, pano_ids: list[str] | None = None) -> None:
     """Raise :class:`ContractError` unless OUT_DIR holds all four outputs, each valid."""
     out_dir = Path(out_dir)
-    for name in ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json"):
+    for name in OUTPUT_FILES:
         _require((out_dir / name).is_file(), f"{out_dir / name}: missing")
     validate_geojson(json.loads((out_dir / "floorplan.geojson").read_text()), pano_ids)
     validate_alignments(json.loads((out_dir / "alignments.json").read_text()))

@@ -24,6 +24,8 @@ from pipeline.posegraph import PoseGraphResult
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
 
+#: What a finished reconstruction returns (../shared/spec/outputs.md).
+OUTPUT_FILES = ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json")
 WDO_MERGE_DISTANCE_M = 0.3
 # BGR colours of the drawing.
 WDO_COLOURS = {"door": (40, 110, 230), "window": (230, 160, 30), "opening": (60, 180, 60)}

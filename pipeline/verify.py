@@ -13,7 +13,6 @@ three implementations:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -29,6 +28,7 @@ from pipeline import bev as bev_lib
 from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import Tour, TourError
+from pipeline.files import file_sha256
 from pipeline.geometric import GeometricVerifier
 from pipeline.hypotheses import Hypotheses
 from pipeline.options import ReconstructOptions
@@ -142,14 +142,6 @@ class ModelCard:
             )
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise TourError(f"{card_path}: malformed model card ({error!r})") from None
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 VIEWS = ("floor_a", "floor_b", "ceiling_a", "ceiling_b", "floor_mask_a", "floor_mask_b")

@@ -23,11 +23,11 @@ from sqlalchemy import func, select, update
 
 from api.core.config import Settings
 from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
-from pipeline.run import Workspace
+from pipeline.export import OUTPUT_FILES
+from pipeline.run import STAGES, Workspace
 
 log = logging.getLogger("panoplan.worker")
 
-STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
 # Rough share of the total time of each stage, for one overall progress figure.
 STAGE_WEIGHTS = {
     "layout": 0.05,
@@ -38,7 +38,7 @@ STAGE_WEIGHTS = {
     "stitch": 0.05,
     "export": 0.05,
 }
-RESULT_FILES = ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json")
+RESULT_FILES = OUTPUT_FILES
 
 
 @dataclass(frozen=True)
