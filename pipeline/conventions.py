@@ -59,11 +59,6 @@ def elevation_to_row(phi: np.ndarray | float) -> np.ndarray:
     return 0.5 - np.asarray(phi, dtype=np.float64) / np.pi
 
 
-def pixel_to_normalized(col: np.ndarray, row: np.ndarray, width: int, height: int):
-    """Pixel indices -> normalised (u, v) at the pixel centres."""
-    return (np.asarray(col) + 0.5) / width, (np.asarray(row) + 0.5) / height
-
-
 def floor_points_from_boundary(u: np.ndarray, v: np.ndarray, camera_height_m: float) -> np.ndarray:
     """Floor-wall boundary (u, v) -> points on the floor plane in the pano frame (meters).
 

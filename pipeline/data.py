@@ -52,9 +52,6 @@ class RoomLayout:
     ceiling_height_m: float  # floor to ceiling
     source: str  # "gt" | "horizon_net" | ...
 
-    def wdos_of(self, kind: str) -> list[tuple[int, WDO]]:
-        return [(i, w) for i, w in enumerate(self.wdos) if w.kind == kind]
-
 
 @dataclass(frozen=True)
 class Pano:
