@@ -29,7 +29,7 @@ from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import Tour, TourError
 from pipeline.files import file_sha256
-from pipeline.geometric import GeometricVerifier
+from pipeline.geometric import FEATURES, GeometricVerifier, geometric_features
 from pipeline.hypotheses import Hypotheses
 from pipeline.options import ReconstructOptions
 from pipeline.oracle import oracle_labels
@@ -115,6 +115,8 @@ class ModelCard:
     std: float
     threshold: float
     door_resolution_m: float | None = None  # for door_* channels
+    geometry_name: str | None = None  # the second input, when the model takes one
+    geometry_features: tuple[str, ...] = ()
 
     @staticmethod
     def read(model_path: Path) -> ModelCard:
@@ -126,6 +128,7 @@ class ModelCard:
         try:
             card = json.loads(card_path.read_text())
             spec = card["input"]
+            geometry = spec.get("geometry")
             return ModelCard(
                 path=model_path,
                 sha256=card["sha256"],
@@ -139,9 +142,28 @@ class ModelCard:
                 door_resolution_m=(
                     float(spec["door_resolution_m"]) if "door_resolution_m" in spec else None
                 ),
+                geometry_name=None if geometry is None else str(geometry["name"]),
+                geometry_features=() if geometry is None else tuple(geometry["features"]),
             )
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise TourError(f"{card_path}: malformed model card ({error!r})") from None
+
+
+#: The optional second model input: per hypothesis, the geometric verifier's features
+#: (layout overlap, free-space penetration, W/D/O agreement, BEV correlation) plus its
+#: rotation case and W/D/O type, one-hot. What a 9.6 m, 0.15 m/px view shows only as a few
+#: pixels (a wall cutting through the other room) is one number here.
+GEOMETRY_INPUTS = (*FEATURES, "case_180", "door", "window", "opening")
+
+
+def geometry_inputs(hypotheses: Hypotheses, tour: Tour, bevs: dict[str, PanoBEV]) -> np.ndarray:
+    """(n, len(GEOMETRY_INPUTS)) float32, in GEOMETRY_INPUTS order."""
+    features = geometric_features(hypotheses, tour, bevs)
+    kinds = np.column_stack(
+        [hypotheses.rotation_case == 180]
+        + [hypotheses.wdo_type == t for t in ("door", "window", "opening")]
+    )
+    return np.column_stack([features, kinds]).astype(np.float32)
 
 
 VIEWS = ("floor_a", "floor_b", "ceiling_a", "ceiling_b", "floor_mask_a", "floor_mask_b")
@@ -267,7 +289,8 @@ class OnnxVerifier:
         self.session = ort.InferenceSession(
             str(model_path), options, providers=["CPUExecutionProvider"]
         )
-        model_input = self.session.get_inputs()[0]
+        inputs = self.session.get_inputs()
+        model_input = inputs[0]
         expected_channels = sum(1 if "mask" in c else 3 for c in self.card.channels)
         shape = model_input.shape
         if (
@@ -281,16 +304,41 @@ class OnnxVerifier:
                 f"{model_path}: input {model_input.name}{shape} does not match its card "
                 f"({self.card.input_name}, {expected_channels} channels, {self.card.size}x{self.card.size})"
             )
+        self._check_geometry_input(model_path, inputs)
         self.default_threshold = self.card.threshold
         self.batch_size = batch_size
+
+    def _check_geometry_input(self, model_path: Path, inputs: list) -> None:
+        """The card's geometry spec, this pipeline's features and the model's second input agree."""
+        card = self.card
+        if card.geometry_name is None:
+            if len(inputs) != 1:
+                raise TourError(f"{model_path}: the model takes {len(inputs)} inputs, its card 1")
+            return
+        if card.geometry_features != GEOMETRY_INPUTS:
+            raise TourError(
+                f"{model_path}: its card's geometry features {list(card.geometry_features)} "
+                f"are not this pipeline's {list(GEOMETRY_INPUTS)}; retrain or use a matching model"
+            )
+        shape = inputs[1].shape if len(inputs) == 2 else None
+        if (
+            shape is None
+            or inputs[1].name != card.geometry_name
+            or shape[1] != len(GEOMETRY_INPUTS)
+        ):
+            raise TourError(
+                f"{model_path}: second input {None if shape is None else (inputs[1].name, shape)} "
+                f"does not match its card ({card.geometry_name}, {len(GEOMETRY_INPUTS)} features)"
+            )
 
     def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
         n = len(hypotheses)
         scores = np.zeros(n)
         for start in range(0, n, self.batch_size):
             index = np.arange(start, min(start + self.batch_size, n))
+            batch = hypotheses.subset(index)
             inputs = verifier_inputs(
-                hypotheses.subset(index),
+                batch,
                 bevs,
                 self.card.size,
                 self.card.resolution_m,
@@ -298,8 +346,10 @@ class OnnxVerifier:
                 layouts=None if tour is None else tour.layouts,
                 door_resolution_m=self.card.door_resolution_m,
             )
-            inputs = (inputs - self.card.mean) / self.card.std
-            logits = self.session.run(None, {self.card.input_name: inputs})[0]
+            feeds = {self.card.input_name: (inputs - self.card.mean) / self.card.std}
+            if self.card.geometry_name is not None:
+                feeds[self.card.geometry_name] = geometry_inputs(batch, tour, bevs)
+            logits = self.session.run(None, feeds)[0]
             scores[index] = _softmax_match(logits)
             if progress is not None:
                 progress(index[-1] / n)

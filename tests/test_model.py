@@ -36,9 +36,7 @@ def card() -> dict:
 def test_card_matches_model_and_training_config(verifier, card):
     assert card["sha256"] == file_sha256(DEFAULT_MODEL)
     config = json.loads((ROOT / "configs" / "verifier.json").read_text())
-    assert card["input"] == {
-        k: config["input"][k] for k in ("name", "size", "resolution_m", "channels", "mean", "std")
-    }
+    assert card["input"] == config["input"]
     assert 0.0 < card["threshold"] < 1.0 and verifier.default_threshold == card["threshold"]
     assert DEFAULT_MODEL.stat().st_size <= 25e6
     assert card["model"]["parameters"] <= 5_000_000

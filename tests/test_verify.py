@@ -146,6 +146,65 @@ def test_geometric_verifier_ranks_right_alignments_first(tmp_path):
     assert (iou[labels & (hypotheses.rotation_case == 180)] < 0.01).all()  # rooms side by side
 
 
+def _geometry_model(path, size=SIZE, features=16):
+    """Two inputs, like a model with a geometry input; p(match) = sigmoid(20 * (iou - 0.5))."""
+    bev_input = helper.make_tensor_value_info("bev", TensorProto.FLOAT, ["n", 6, size, size])
+    geometry = helper.make_tensor_value_info("geometry", TensorProto.FLOAT, ["n", features])
+    output = helper.make_tensor_value_info("p", TensorProto.FLOAT, ["n"])
+    constants = [
+        helper.make_tensor("s0", TensorProto.INT64, [1], [0]),
+        helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
+        helper.make_tensor("axis", TensorProto.INT64, [1], [1]),
+        helper.make_tensor("half", TensorProto.FLOAT, [], [0.5]),
+        helper.make_tensor("gain", TensorProto.FLOAT, [], [20.0]),
+    ]
+    nodes = [
+        helper.make_node("Slice", ["geometry", "s0", "s1", "axis"], ["iou"]),
+        helper.make_node("Sub", ["iou", "half"], ["margin"]),
+        helper.make_node("Mul", ["gain", "margin"], ["logit2d"]),
+        helper.make_node("Squeeze", ["logit2d", "s1"], ["flat"]),
+        helper.make_node("Sigmoid", ["flat"], ["p"]),
+    ]
+    graph = helper.make_graph(nodes, "geometry", [bev_input, geometry], [output], constants)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    onnx.save(model, path)
+
+
+def test_onnx_runner_feeds_the_geometry_input(tmp_path):
+    from pipeline import bev
+    from pipeline.geometric import FEATURES, geometric_features
+    from pipeline.hypotheses import generate
+    from pipeline.tour import load_tour
+    from pipeline.verify import GEOMETRY_INPUTS
+    from tests.scenes import two_room_scene, write_tour
+
+    model = tmp_path / "verifier.onnx"
+    _geometry_model(model)
+    _write_card(model)
+    # A two-input model whose card names no geometry input is refused.
+    with pytest.raises(TourError, match="2 inputs"):
+        OnnxVerifier(model)
+    card = json.loads(model.with_suffix(".json").read_text())
+    card["input"]["geometry"] = {"name": "geometry", "features": list(GEOMETRY_INPUTS)}
+    model.with_suffix(".json").write_text(json.dumps(card))
+    verifier = OnnxVerifier(model, batch_size=7)
+
+    rooms, panos = two_room_scene()
+    tour = load_tour(write_tour(tmp_path / "tour", rooms, panos), "gt")
+    hypotheses = generate(tour.pano_ids, tour.layouts)
+    bevs = bev.render_tour_bevs(tour)
+    iou = geometric_features(hypotheses, tour, bevs)[:, FEATURES.index("iou")]
+    expected = 1.0 / (1.0 + np.exp(-20.0 * (iou - 0.5)))
+    np.testing.assert_allclose(verifier.score(hypotheses, tour, bevs), expected, atol=1e-5)
+
+    # A card whose features are not this pipeline's is refused, naming both lists.
+    card["input"]["geometry"]["features"] = list(GEOMETRY_INPUTS[::-1])
+    model.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(TourError, match="geometry features"):
+        OnnxVerifier(model)
+
+
 def test_a_model_is_the_default_only_once_it_meets_its_targets(tmp_path):
     from pipeline.verify import model_is_default_grade
 

@@ -7,6 +7,9 @@ layouts (``zind_data.json``) and from the noisy predicted layouts
 own functions (``hypotheses.generate``, ``verify.hypothesis_labels``,
 ``verify.verifier_inputs``): the model is trained on exactly what inference sees.
 
+With a ``geometry`` entry in the input spec, each sample also keeps its
+``verify.geometry_inputs`` (the geometric verifier's features), the model's second input.
+
 Each tour is cached as ``<cache_dir>/<split>/tour_<seed>.npz`` (uint8 inputs,
 labels, metadata) and its rendered tour directory deleted; an existing file is
 skipped, so an interrupted run resumes. No torch here.
@@ -39,7 +42,7 @@ from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import Hypotheses, generate
 from pipeline.oracle import ROTATION_TOLERANCE_DEG, TRANSLATION_TOLERANCE, oracle_labels
 from pipeline.tour import load_tour
-from pipeline.verify import true_relative_poses, verifier_inputs
+from pipeline.verify import geometry_inputs, true_relative_poses, verifier_inputs
 
 SOURCES = ("gt", "horizon_net")
 # Kinds of sample (the ``kind`` row of a cached tour).
@@ -143,7 +146,7 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
         generate_tour(tour_dir, synth_options(seed, data))
     rng = np.random.default_rng([seed, 91])
     rows: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("x", "y", "source", "kind", "wdo_type", "rotation_case", "pair")
+        k: [] for k in ("x", "geometry", "y", "source", "kind", "wdo_type", "rotation_case", "pair")
     }
     for source_index, source in enumerate(SOURCES):
         tour = load_tour(tour_dir, layouts=source)
@@ -179,6 +182,8 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
                                 list(spec["channels"]), layouts=tour.layouts,
                                 door_resolution_m=spec.get("door_resolution_m"))  # fmt: skip
             rows["x"].append(np.round(x * 255.0).astype(np.uint8))
+            if "geometry" in spec:
+                rows["geometry"].append(geometry_inputs(part, tour, bevs))
             rows["y"].append(part_labels.astype(bool))
             rows["source"].append(np.full(len(part), source_index, np.int8))
             rows["kind"].append(np.full(len(part), kind, np.int8))

@@ -3,6 +3,12 @@
 SALVe uses a ResNet-152 on 224 px views; a CPU at hundreds of hypotheses per
 second affords a few tens of MFLOPs, so this is a ResNet-18-shaped network with
 fewer, narrower stages on 64 px views. Output: (n, 2) logits, class 1 = match.
+
+With ``geometry_features`` > 0 the network takes a second input, the hypothesis's
+geometric features (``pipeline.verify.geometry_inputs``): a small MLP embeds them and the
+embedding joins the pooled image features before the last layer, so layout evidence
+(a wall through the other room, two rooms overlapping) and texture evidence are weighed
+together, by one trained layer.
 """
 
 from __future__ import annotations
@@ -32,7 +38,13 @@ class BasicBlock(nn.Module):
 
 class VerifierNet(nn.Module):
     def __init__(
-        self, in_channels: int, widths: list[int], blocks: list[int], dropout: float = 0.2
+        self,
+        in_channels: int,
+        widths: list[int],
+        blocks: list[int],
+        dropout: float = 0.2,
+        geometry_features: int = 0,
+        geometry_hidden: int = 32,
     ):
         super().__init__()
         self.stem = nn.Sequential(
@@ -48,11 +60,22 @@ class VerifierNet(nn.Module):
                 layers.append(BasicBlock(c_in, width, stride))
                 c_in = width
         self.body = nn.Sequential(*layers)
+        self.geometry: nn.Module | None = None
+        if geometry_features:
+            self.geometry = nn.Sequential(
+                nn.Linear(geometry_features, geometry_hidden),
+                nn.ReLU(inplace=True),
+                nn.Linear(geometry_hidden, geometry_hidden),
+                nn.ReLU(inplace=True),
+            )
+            c_in += geometry_hidden
         self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(c_in, 2))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.body(self.stem(x))
-        return self.head(x.mean(dim=(2, 3)))
+    def forward(self, x: torch.Tensor, geometry: torch.Tensor | None = None) -> torch.Tensor:
+        pooled = self.body(self.stem(x)).mean(dim=(2, 3))
+        if self.geometry is not None:
+            pooled = torch.cat([pooled, self.geometry(geometry)], dim=1)
+        return self.head(pooled)
 
 
 def input_channels(channels: list[str]) -> int:
@@ -66,14 +89,23 @@ def build(config: dict) -> VerifierNet:
         list(model["widths"]),
         list(model["blocks"]),
         float(model.get("dropout", 0.2)),
+        geometry_features(spec),
+        int(model.get("geometry_hidden", 32)),
     )
+
+
+def geometry_features(spec: dict) -> int:
+    """Width of the geometry input the input spec asks for (0: images only)."""
+    return len(spec["geometry"]["features"]) if "geometry" in spec else 0
 
 
 def parameter_count(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
 
 
-def flops_per_sample(net: nn.Module, in_channels: int, size: int) -> int:
+def flops_per_sample(
+    net: nn.Module, in_channels: int, size: int, geometry_features: int = 0
+) -> int:
     """Multiply-adds x 2 of the convolutions and linear layers for one input."""
     total = 0
 
@@ -95,7 +127,8 @@ def flops_per_sample(net: nn.Module, in_channels: int, size: int) -> int:
     was_training = net.training
     net.eval()
     with torch.no_grad():
-        net(torch.zeros(1, in_channels, size, size))
+        geometry = torch.zeros(1, geometry_features) if geometry_features else None
+        net(torch.zeros(1, in_channels, size, size), geometry)
     net.train(was_training)
     for handle in handles:
         handle.remove()

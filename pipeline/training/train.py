@@ -26,14 +26,22 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.training import dataset, metrics
-from pipeline.training.model import build, flops_per_sample, input_channels, parameter_count
+from pipeline.training.model import (
+    build,
+    flops_per_sample,
+    geometry_features,
+    input_channels,
+    parameter_count,
+)
 from pipeline.verify import file_sha256
 
 # Channel layout of the cached inputs (the config's channel order): which
 # colour channels belong to pano a and pano b, for photometric jitter per camera.
 COLOUR = {"floor": 3, "ceiling": 3, "door_floor": 3, "door_ceiling": 3}
 # The input spec as the model card records it (door_resolution_m only for door_* channels).
-CARD_INPUT_KEYS = ("name", "size", "resolution_m", "door_resolution_m", "channels", "mean", "std")
+CARD_INPUT_KEYS = (
+    "name", "size", "resolution_m", "door_resolution_m", "channels", "mean", "std", "geometry"
+)  # fmt: skip
 
 
 def side_channels(channels: list[str]) -> dict[str, list[int]]:
@@ -60,8 +68,9 @@ def load_split(files: list[Path]) -> dict[str, np.ndarray]:
     for path, count in zip(files, counts, strict=True):
         with np.load(path) as data:
             x[offset : offset + count] = data["x"]
-            for key in ("y", "source", "kind", "wdo_type", "rotation_case"):
-                parts.setdefault(key, []).append(data[key])
+            for key in ("y", "source", "kind", "wdo_type", "rotation_case", "geometry"):
+                if key in data.files:
+                    parts.setdefault(key, []).append(data[key])
             parts.setdefault("tour", []).append(np.full(count, int(data["seed"])))
         offset += count
     return {"x": x, **{k: np.concatenate(v) for k, v in parts.items()}}
@@ -100,14 +109,21 @@ def to_unit(x_uint8: torch.Tensor) -> torch.Tensor:
     return x_uint8.float().div_(255.0)
 
 
-def predict(net: torch.nn.Module, x: np.ndarray, spec: dict, batch: int = 256) -> np.ndarray:
-    """p(match) for cached uint8 inputs, exactly as OnnxVerifier computes it."""
+def predict(
+    net: torch.nn.Module,
+    x: np.ndarray,
+    spec: dict,
+    geometry: np.ndarray | None = None,
+    batch: int = 256,
+) -> np.ndarray:
+    """p(match) for cached uint8 inputs (and geometry rows), exactly as OnnxVerifier computes it."""
     net.eval()
     out = []
     with torch.no_grad():
         for start in range(0, len(x), batch):
             chunk = torch.from_numpy(x[start : start + batch]).float() / 255.0
-            logits = net((chunk - spec["mean"]) / spec["std"])
+            rows = None if geometry is None else torch.from_numpy(geometry[start : start + batch])
+            logits = net((chunk - spec["mean"]) / spec["std"], rows)
             out.append(torch.softmax(logits, dim=1)[:, 1].numpy())
     return np.concatenate(out) if out else np.zeros(0)
 
@@ -149,6 +165,9 @@ def train(config: dict, log=print) -> dict:
         f"val: {len(val_data['y'])} hypotheses, {int(val_data['y'].sum())} positives"
     )
     x_train = torch.from_numpy(train_data["x"])
+    uses_geometry = geometry_features(spec) > 0
+    geometry_train = torch.from_numpy(train_data["geometry"]) if uses_geometry else None
+    geometry_val = val_data["geometry"] if uses_geometry else None
     # Cross-wall (rotation case 180) positives are rarer and harder: drawn more often.
     case_180_weight = float(tcfg.get("case_180_positive_weight", 1.0))
     positive_weight = np.where(train_data["rotation_case"] == 180, case_180_weight, 1.0)
@@ -204,7 +223,8 @@ def train(config: dict, log=print) -> dict:
             x = augment(to_unit(x_train[index]), sides, generator)
             x = (x - spec["mean"]) / spec["std"]
             target = torch.from_numpy(y_train[index.numpy()].astype(np.int64))
-            loss = F.cross_entropy(net(x), target)
+            rows = geometry_train[index] if geometry_train is not None else None
+            loss = F.cross_entropy(net(x, rows), target)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -225,7 +245,7 @@ def train(config: dict, log=print) -> dict:
         if (epoch + 1) % int(tcfg.get("validate_every", 1)) and not last_epoch:
             checkpoint()
             continue
-        scores = predict(net, val_data["x"], spec)
+        scores = predict(net, val_data["x"], spec, geometry_val)
         summary = metrics.summary(val_data["y"].astype(bool), scores)
         history.append(
             {"epoch": epoch, "step": step, "loss": float(np.mean(running)) if running else None,
@@ -247,32 +267,49 @@ def train(config: dict, log=print) -> dict:
     }
 
 
+def input_names(spec: dict) -> list[str]:
+    return [spec["name"]] + ([spec["geometry"]["name"]] if "geometry" in spec else [])
+
+
 def export_onnx(net: torch.nn.Module, spec: dict, path: Path) -> None:
     net.eval()
     path.parent.mkdir(parents=True, exist_ok=True)
-    dummy = torch.zeros(1, input_channels(spec["channels"]), spec["size"], spec["size"])
+    dummy = [torch.zeros(1, input_channels(spec["channels"]), spec["size"], spec["size"])]
+    if "geometry" in spec:
+        dummy.append(torch.zeros(1, geometry_features(spec)))
+    names = input_names(spec)
     torch.onnx.export(
         net,
-        (dummy,),
+        tuple(dummy),
         str(path),
-        input_names=[spec["name"]],
+        input_names=names,
         output_names=["logits"],
-        dynamic_axes={spec["name"]: {0: "n"}, "logits": {0: "n"}},
+        dynamic_axes={**{name: {0: "n"} for name in names}, "logits": {0: "n"}},
         opset_version=17,
         dynamo=False,
     )
 
 
-def equivalence_check(net: torch.nn.Module, path: Path, x_uint8: np.ndarray, spec: dict) -> dict:
+def equivalence_check(
+    net: torch.nn.Module,
+    path: Path,
+    x_uint8: np.ndarray,
+    spec: dict,
+    geometry: np.ndarray | None = None,
+) -> dict:
     """onnxruntime vs PyTorch on the same normalised batch; raises if they disagree."""
     import onnxruntime as ort
 
     x = (x_uint8.astype(np.float32) / 255.0 - spec["mean"]) / spec["std"]
+    feeds = {spec["name"]: x}
+    if geometry is not None:
+        feeds[spec["geometry"]["name"]] = geometry.astype(np.float32)
     net.eval()
     with torch.no_grad():
-        expected = net(torch.from_numpy(x)).numpy()
+        rows = None if geometry is None else torch.from_numpy(feeds[spec["geometry"]["name"]])
+        expected = net(torch.from_numpy(x), rows).numpy()
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    actual = session.run(None, {spec["name"]: x})[0]
+    actual = session.run(None, feeds)[0]
     p_expected = torch.softmax(torch.from_numpy(expected), 1)[:, 1].numpy()
     p_actual = torch.softmax(torch.from_numpy(actual), 1)[:, 1].numpy()
     result = {
@@ -298,7 +335,8 @@ def finish(
     net.eval()
     val = result["val"]
     y_val = val["y"].astype(bool)
-    scores = predict(net, val["x"], spec)
+    geometry_val = val.get("geometry") if "geometry" in spec else None
+    scores = predict(net, val["x"], spec, geometry_val)
     threshold, rule = metrics.choose_threshold(y_val, scores, float(tcfg["target_precision"]))
     val_metrics = metrics.at_threshold(y_val, scores, threshold)
     val_metrics["average_precision"] = metrics.average_precision(y_val, scores)
@@ -318,23 +356,35 @@ def finish(
 
     export_onnx(net, spec, model_path)
     rng = np.random.default_rng(int(config["seed"]))
-    sample = val["x"][np.sort(rng.choice(len(y_val), min(256, len(y_val)), replace=False))]
-    equivalence = equivalence_check(net, model_path, sample, spec)
+    sample = np.sort(rng.choice(len(y_val), min(256, len(y_val)), replace=False))
+    equivalence = equivalence_check(
+        net,
+        model_path,
+        val["x"][sample],
+        spec,
+        None if geometry_val is None else geometry_val[sample],
+    )
     log(f"equivalence: {json.dumps(equivalence)}")
     seeds = dataset.tour_seeds(config["data"])
     card = {
         "sha256": file_sha256(model_path),
         "input": {k: spec[k] for k in CARD_INPUT_KEYS if k in spec},
         "output": "logits (n, 2); softmax, class 1 = the alignment is right",
+        "inputs": input_names(spec),
         "threshold": round(float(threshold), 4),
         "threshold_rule": rule,
         "seed": int(config["seed"]),
         "model": {
-            "architecture": "ResNet-style (BasicBlocks), global average pool, linear",
+            "architecture": "ResNet-style (BasicBlocks), global average pool, linear"
+            + (
+                " over pooled features and an MLP embedding of the geometry input"
+                if "geometry" in spec
+                else ""
+            ),  # fmt: skip
             **config["model"],
             "parameters": parameter_count(net),
             "flops_per_sample": flops_per_sample(
-                net, input_channels(spec["channels"]), spec["size"]
+                net, input_channels(spec["channels"]), spec["size"], geometry_features(spec)
             ),
             "onnx_bytes": model_path.stat().st_size,
         },
