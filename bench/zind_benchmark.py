@@ -68,6 +68,9 @@ def main() -> int:
     parser.add_argument(
         "--only", nargs="*", choices=list(CONFIGS), help="run only these configurations"
     )
+    parser.add_argument(
+        "--model", type=Path, help="verifier model for the onnx configurations (default: shipped)"
+    )
     args = parser.parse_args()
     if not (args.tour / "zind_data.json").is_file():
         print(
@@ -79,7 +82,8 @@ def main() -> int:
         if args.only and name not in args.only:
             continue
         out = args.out / name
-        run = run_reconstruct(args.tour, out, layouts, verifier, [])
+        extra = ["--model", str(args.model)] if verifier == "onnx" and args.model else []
+        run = run_reconstruct(args.tour, out, layouts, verifier, extra)
         report = json.loads((out / "report.json").read_text())
         evaluation = evaluate_outputs(out, args.tour / "zind_data.json").to_dict()
         poses, floorplan = evaluation["poses"], evaluation["floorplan"]

@@ -1,0 +1,100 @@
+"""End to end on held-out synthetic tours: localization and IoU per verifier.
+
+    python bench/synthetic_end_to_end.py [--config configs/verifier.json] [--tours 6]
+        [--verifiers geometric onnx] [--model FILE] [--out bench/out/synthetic_e2e]
+
+The tours are the first ``--tours`` held-out (validation) tours of the verifier's
+training config, regenerated from their seeds exactly as the training data was
+(``pipeline.training.dataset.synth_options``): never trained on, and unlike the ZInD
+sample tour they may be used to compare verifiers and choose settings. Each tour is
+reconstructed with GT and with noisy (HorizonNet-like) layouts, through
+``pipeline.run.reconstruct``, and scored by ``pipeline.evaluate.evaluate_outputs``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from pipeline.evaluate import evaluate_outputs  # noqa: E402
+from pipeline.options import ReconstructOptions  # noqa: E402
+from pipeline.run import reconstruct  # noqa: E402
+from pipeline.synth.generate import generate_tour  # noqa: E402
+from pipeline.training.dataset import synth_options, tour_seeds  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "verifier.json")
+    parser.add_argument("--tours", type=int, default=6)
+    parser.add_argument("--verifiers", nargs="+", default=["geometric", "onnx"])
+    parser.add_argument(
+        "--model", type=Path, help="ONNX model for verifier onnx (default: shipped)"
+    )
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "synthetic_e2e")
+    args = parser.parse_args()
+    data = json.loads(args.config.read_text())["data"]
+    seeds = tour_seeds(data)["val"][: args.tours]
+    rows = []
+    for seed in seeds:
+        tour = args.out / f"tour_{seed}"
+        if not (tour / "zind_data.json").is_file():
+            generate_tour(tour, synth_options(seed, data))
+        for layouts in ("gt", "horizon_net"):
+            for verifier in args.verifiers:
+                out = args.out / f"out_{seed}_{layouts}_{verifier}"
+                options = ReconstructOptions(
+                    layouts=layouts,
+                    verifier=verifier,
+                    model=str(args.model) if verifier == "onnx" and args.model else None,
+                )
+                start = time.perf_counter()
+                reconstruct(tour, out, options)
+                seconds = time.perf_counter() - start
+                report = evaluate_outputs(out, tour / "zind_data.json")
+                overall = report.verifier.overall if report.verifier else None
+                row = {
+                    "seed": seed,
+                    "layouts": layouts,
+                    "verifier": verifier,
+                    "panos": report.poses.panos,
+                    "localized_pct": report.poses.localized_percent,
+                    "iou": report.floorplan.iou,
+                    "precision": None if overall is None else overall.precision,
+                    "recall": None if overall is None else overall.recall,
+                    "seconds": round(seconds, 1),
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    print("\nmeans over tours (localized %, IoU, verifier precision / recall):")
+    for layouts in ("gt", "horizon_net"):
+        for verifier in args.verifiers:
+            part = [r for r in rows if r["layouts"] == layouts and r["verifier"] == verifier]
+
+            def mean(key: str, part: list = part) -> float:
+                values = [r[key] for r in part if r[key] is not None]
+                return float(np.mean(values)) if values else float("nan")
+
+            print(
+                f"{layouts:12s} {verifier:10s} localized {mean('localized_pct'):5.1f} %  "
+                f"IoU {mean('iou'):.3f}  precision {mean('precision'):.3f}  "
+                f"recall {mean('recall'):.3f}  ({len(part)} tours)"
+            )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
