@@ -159,13 +159,44 @@ def _door_view_ncc(floor_a, mask_b_in_a, floor_b_in_a, wedge_a) -> float | None:
     )
 
 
+#: Colour agreement through a door or opening (``door_view_colour=True``): texture
+#: correlation misses the strongest cue, the other room's floor *material* (grey carpet
+#: seen through the door of a wood-floored room). Per direction, over the wedge's pixels
+#: that lie outside this pano's room and inside the other's: the median chroma distance
+#: (CIELAB a*b*, /100), the median lightness difference (/100), the |log| ratio of mean
+#: lightness (exposure differs per camera), the share of the wedge the other room fills,
+#: and whether the view was seen at all (the others are 0 when not).
+DOOR_VIEW_COLOUR_FEATURES = (
+    "door_view_chroma",
+    "door_view_lightness",
+    "door_view_exposure",
+    "door_view_fill",
+    "door_view_seen",
+)
+
+
+def _door_view_colour(lab_this, mask_this, lab_other_in_this, mask_other_in_this, wedge):
+    region = wedge & mask_other_in_this & ~mask_this
+    if region.sum() < DOOR_VIEW_MIN_PIXELS // 2:
+        return None
+    this, other = lab_this[region], lab_other_in_this[region]
+    return (
+        float(np.median(np.linalg.norm(this[:, 1:] - other[:, 1:], axis=1))) / 100.0,
+        float(np.median(np.abs(this[:, 0] - other[:, 0]))) / 100.0,
+        abs(float(np.log((this[:, 0].mean() + 1.0) / (other[:, 0].mean() + 1.0)))),
+        float(region.sum()) / max(float(wedge.sum()), 1.0),
+        1.0,
+    )
+
+
 def geometric_features(
     hypotheses: Hypotheses,
     tour: Tour,
     bevs: dict[str, PanoBEV],
     progress: Callable[[float], None] | None = None,
+    door_view_colour: bool = False,
 ) -> np.ndarray:
-    """(n, len(FEATURES)) feature matrix."""
+    """(n, len(FEATURES)) feature matrix; with ``door_view_colour``, then DOOR_VIEW_COLOUR_FEATURES."""
     ids = hypotheses.pano_ids
     shapes = {
         pid: shapely.make_valid(Polygon(tour.layouts[pid].polygon).simplify(0.02)) for pid in ids
@@ -180,7 +211,16 @@ def geometric_features(
                 cv2.cvtColor(bev_lib.downsample(bevs[pid].ceiling, SIZE), cv2.COLOR_BGR2GRAY),
                 bev_lib.downsample(bevs[pid].floor_mask, SIZE) > 127,
             )
-    features = np.zeros((len(hypotheses), len(FEATURES)))
+    lab = {}
+    if door_view_colour:
+        lab = {
+            pid: cv2.cvtColor(bev_lib.downsample(bevs[pid].floor, SIZE), cv2.COLOR_BGR2LAB).astype(
+                np.float32
+            )
+            for pid in small
+        }
+    extra = len(DOOR_VIEW_COLOUR_FEATURES) if door_view_colour else 0
+    features = np.zeros((len(hypotheses), len(FEATURES) + extra))
     for k in range(len(hypotheses)):
         a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
         aTb = hypotheses.aTb[k]
@@ -234,9 +274,10 @@ def geometric_features(
         wa = tour.layouts[a].wdos[hypotheses.wdo_a[k]]
         wb = tour.layouts[b].wdos[hypotheses.wdo_b[k]]
         door_view = 0.0
+        colour = np.zeros(extra)
         if a in small and b in small and hypotheses.rotation_case[k] == 180:
             bTa = cv.inverse(aTb)
-            views = []
+            views, colours = [], []
             for this, other, pose_, wdo in ((a, b, aTb, wa), (b, a, bTa, wb)):
                 floor_this = small[this][0]
                 floor_other, _, mask_other = small[other]
@@ -252,13 +293,21 @@ def geometric_features(
                     )
                     > 0
                 )
-                value = _door_view_ncc(
-                    floor_this, warped_mask, warped_floor, door_view_mask(wdo.start, wdo.end)
-                )
+                wedge = door_view_mask(wdo.start, wdo.end)
+                value = _door_view_ncc(floor_this, warped_mask, warped_floor, wedge)
                 if value is not None:
                     views.append(value)
+                if door_view_colour:
+                    lab_other = bev_lib.warp_to(lab[other], pose_, RESOLUTION_M, SIZE, RESOLUTION_M)
+                    seen = _door_view_colour(
+                        lab[this], small[this][2], lab_other, warped_mask, wedge
+                    )
+                    if seen is not None:
+                        colours.append(seen)
             door_view = float(np.mean(views)) if views else 0.0
-        features[k] = (
+            if colours:
+                colour = np.mean(colours, axis=0)
+        features[k, : len(FEATURES)] = (
             inter / union if union > 0 else 0.0,
             penetration_a,
             penetration_b,
@@ -272,6 +321,7 @@ def geometric_features(
             min(wa.width, wb.width) / max(wa.width, wb.width),
             door_view,
         )
+        features[k, len(FEATURES) :] = colour
         if progress is not None and k % 256 == 0:
             progress(k / max(len(hypotheses), 1))
     return features

@@ -29,7 +29,12 @@ from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import Tour, TourError
 from pipeline.files import file_sha256
-from pipeline.geometric import FEATURES, GeometricVerifier, geometric_features
+from pipeline.geometric import (
+    DOOR_VIEW_COLOUR_FEATURES,
+    FEATURES,
+    GeometricVerifier,
+    geometric_features,
+)
 from pipeline.hypotheses import Hypotheses
 from pipeline.options import ReconstructOptions
 from pipeline.oracle import oracle_labels
@@ -152,18 +157,29 @@ class ModelCard:
 #: The optional second model input: per hypothesis, the geometric verifier's features
 #: (layout overlap, free-space penetration, W/D/O agreement, BEV correlation) plus its
 #: rotation case and W/D/O type, one-hot. What a 9.6 m, 0.15 m/px view shows only as a few
-#: pixels (a wall cutting through the other room) is one number here.
-GEOMETRY_INPUTS = (*FEATURES, "case_180", "door", "window", "opening")
+#: pixels (a wall cutting through the other room) is one number here. A model card names
+#: the ones its model takes, in order; these are the names the pipeline can compute.
+GEOMETRY_INPUTS = (
+    *FEATURES, *DOOR_VIEW_COLOUR_FEATURES, "case_180", "door", "window", "opening"
+)  # fmt: skip
 
 
-def geometry_inputs(hypotheses: Hypotheses, tour: Tour, bevs: dict[str, PanoBEV]) -> np.ndarray:
-    """(n, len(GEOMETRY_INPUTS)) float32, in GEOMETRY_INPUTS order."""
-    features = geometric_features(hypotheses, tour, bevs)
-    kinds = np.column_stack(
-        [hypotheses.rotation_case == 180]
-        + [hypotheses.wdo_type == t for t in ("door", "window", "opening")]
-    )
-    return np.column_stack([features, kinds]).astype(np.float32)
+def geometry_inputs(
+    hypotheses: Hypotheses, tour: Tour, bevs: dict[str, PanoBEV], names: tuple[str, ...]
+) -> np.ndarray:
+    """(n, len(names)) float32: the named GEOMETRY_INPUTS, in the order given."""
+    unknown = [name for name in names if name not in GEOMETRY_INPUTS]
+    if unknown:
+        raise TourError(f"geometry inputs: unknown {unknown}; known: {list(GEOMETRY_INPUTS)}")
+    colour = any(name in DOOR_VIEW_COLOUR_FEATURES for name in names)
+    features = geometric_features(hypotheses, tour, bevs, door_view_colour=colour)
+    columns = list(FEATURES) + (list(DOOR_VIEW_COLOUR_FEATURES) if colour else [])
+    kinds = {"case_180": hypotheses.rotation_case == 180}
+    kinds.update({t: hypotheses.wdo_type == t for t in ("door", "window", "opening")})
+    table = np.zeros((len(hypotheses), len(names)), np.float32)
+    for j, name in enumerate(names):
+        table[:, j] = kinds[name] if name in kinds else features[:, columns.index(name)]
+    return table
 
 
 VIEWS = ("floor_a", "floor_b", "ceiling_a", "ceiling_b", "floor_mask_a", "floor_mask_b")
@@ -315,20 +331,18 @@ class OnnxVerifier:
             if len(inputs) != 1:
                 raise TourError(f"{model_path}: the model takes {len(inputs)} inputs, its card 1")
             return
-        if card.geometry_features != GEOMETRY_INPUTS:
+        unknown = [name for name in card.geometry_features if name not in GEOMETRY_INPUTS]
+        if unknown or not card.geometry_features:
             raise TourError(
-                f"{model_path}: its card's geometry features {list(card.geometry_features)} "
-                f"are not this pipeline's {list(GEOMETRY_INPUTS)}; retrain or use a matching model"
+                f"{model_path}: its card's geometry features {unknown or '[]'} are not among "
+                f"this pipeline's {list(GEOMETRY_INPUTS)}; retrain or use a matching model"
             )
+        width = len(card.geometry_features)
         shape = inputs[1].shape if len(inputs) == 2 else None
-        if (
-            shape is None
-            or inputs[1].name != card.geometry_name
-            or shape[1] != len(GEOMETRY_INPUTS)
-        ):
+        if shape is None or inputs[1].name != card.geometry_name or shape[1] != width:
             raise TourError(
                 f"{model_path}: second input {None if shape is None else (inputs[1].name, shape)} "
-                f"does not match its card ({card.geometry_name}, {len(GEOMETRY_INPUTS)} features)"
+                f"does not match its card ({card.geometry_name}, {width} features)"
             )
 
     def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
@@ -348,7 +362,9 @@ class OnnxVerifier:
             )
             feeds = {self.card.input_name: (inputs - self.card.mean) / self.card.std}
             if self.card.geometry_name is not None:
-                feeds[self.card.geometry_name] = geometry_inputs(batch, tour, bevs)
+                feeds[self.card.geometry_name] = geometry_inputs(
+                    batch, tour, bevs, self.card.geometry_features
+                )
             logits = self.session.run(None, feeds)[0]
             scores[index] = _softmax_match(logits)
             if progress is not None:

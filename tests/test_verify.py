@@ -176,7 +176,6 @@ def test_onnx_runner_feeds_the_geometry_input(tmp_path):
     from pipeline.geometric import FEATURES, geometric_features
     from pipeline.hypotheses import generate
     from pipeline.tour import load_tour
-    from pipeline.verify import GEOMETRY_INPUTS
     from tests.scenes import two_room_scene, write_tour
 
     model = tmp_path / "verifier.onnx"
@@ -186,7 +185,8 @@ def test_onnx_runner_feeds_the_geometry_input(tmp_path):
     with pytest.raises(TourError, match="2 inputs"):
         OnnxVerifier(model)
     card = json.loads(model.with_suffix(".json").read_text())
-    card["input"]["geometry"] = {"name": "geometry", "features": list(GEOMETRY_INPUTS)}
+    names = [*FEATURES, "case_180", "door", "window", "opening"]
+    card["input"]["geometry"] = {"name": "geometry", "features": names}
     model.with_suffix(".json").write_text(json.dumps(card))
     verifier = OnnxVerifier(model, batch_size=7)
 
@@ -198,10 +198,15 @@ def test_onnx_runner_feeds_the_geometry_input(tmp_path):
     expected = 1.0 / (1.0 + np.exp(-20.0 * (iou - 0.5)))
     np.testing.assert_allclose(verifier.score(hypotheses, tour, bevs), expected, atol=1e-5)
 
-    # A card whose features are not this pipeline's is refused, naming both lists.
-    card["input"]["geometry"]["features"] = list(GEOMETRY_INPUTS[::-1])
+    # A card naming a feature this pipeline cannot compute is refused, naming it.
+    card["input"]["geometry"]["features"] = ["iou", "sky_colour", *names[2:]]
     model.with_suffix(".json").write_text(json.dumps(card))
-    with pytest.raises(TourError, match="geometry features"):
+    with pytest.raises(TourError, match="sky_colour"):
+        OnnxVerifier(model)
+    # One naming fewer features than the model takes is refused too.
+    card["input"]["geometry"]["features"] = names[:-1]
+    model.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(TourError, match="does not match its card"):
         OnnxVerifier(model)
 
 

@@ -183,7 +183,8 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
                                 door_resolution_m=spec.get("door_resolution_m"))  # fmt: skip
             rows["x"].append(np.round(x * 255.0).astype(np.uint8))
             if "geometry" in spec:
-                rows["geometry"].append(geometry_inputs(part, tour, bevs))
+                names = tuple(spec["geometry"]["features"])
+                rows["geometry"].append(geometry_inputs(part, tour, bevs, names))
             rows["y"].append(part_labels.astype(bool))
             rows["source"].append(np.full(len(part), source_index, np.int8))
             rows["kind"].append(np.full(len(part), kind, np.int8))
