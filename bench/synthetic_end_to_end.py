@@ -1,12 +1,13 @@
 """End to end on held-out synthetic tours: localization and IoU per verifier.
 
-    python bench/synthetic_end_to_end.py [--config configs/verifier.json] [--tours 6]
+    python bench/synthetic_end_to_end.py [--config configs/verifier.json] [--tours 6] [--split test]
         [--verifiers geometric onnx] [--model FILE] [--out bench/out/synthetic_e2e]
 
-The tours are the first ``--tours`` held-out (validation) tours of the verifier's
-training config, regenerated from their seeds exactly as the training data was
-(``pipeline.training.dataset.synth_options``): never trained on, and unlike the ZInD
-sample tour they may be used to compare verifiers and choose settings. Each tour is
+The tours are ``--tours`` test tours: drawn exactly as the training data was
+(``pipeline.training.dataset.synth_options``) from the seeds that follow the config's
+held-out (validation) tours, so neither training nor the choice of epoch and threshold
+saw them (``--split val`` takes the validation tours instead). Unlike the ZInD sample
+tour they may be used to compare verifiers and choose settings. Each tour is
 reconstructed with GT and with noisy (HorizonNet-like) layouts, through
 ``pipeline.run.reconstruct``, and scored by ``pipeline.evaluate.evaluate_outputs``.
 """
@@ -38,6 +39,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "verifier.json")
     parser.add_argument("--tours", type=int, default=6)
+    parser.add_argument("--split", choices=["test", "val"], default="test")
     parser.add_argument("--verifiers", nargs="+", default=["geometric", "onnx"])
     parser.add_argument(
         "--model", type=Path, help="ONNX model for verifier onnx (default: shipped)"
@@ -45,7 +47,12 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "synthetic_e2e")
     args = parser.parse_args()
     data = json.loads(args.config.read_text())["data"]
-    seeds = tour_seeds(data)["val"][: args.tours]
+    val = tour_seeds(data)["val"]
+    seeds = (
+        val[: args.tours]
+        if args.split == "val"
+        else list(range(val[-1] + 1, val[-1] + 1 + args.tours))
+    )
     rows = []
     for seed in seeds:
         tour = args.out / f"tour_{seed}"
