@@ -15,6 +15,7 @@ reconstructed with GT and with noisy (HorizonNet-like) layouts, through
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -41,63 +42,67 @@ def main() -> int:
     parser.add_argument("--tours", type=int, default=6)
     parser.add_argument("--split", choices=["test", "val"], default="test")
     parser.add_argument("--verifiers", nargs="+", default=["geometric", "onnx"])
+    parser.add_argument("--model", type=Path, help="model for verifier onnx (default: shipped)")
     parser.add_argument(
-        "--model", type=Path, help="ONNX model for verifier onnx (default: shipped)"
+        "--thresholds", nargs="+", type=float, help="edge thresholds (default: the verifier's)"
     )
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "synthetic_e2e")
     args = parser.parse_args()
     data = json.loads(args.config.read_text())["data"]
     val = tour_seeds(data)["val"]
-    seeds = (
-        val[: args.tours]
-        if args.split == "val"
-        else list(range(val[-1] + 1, val[-1] + 1 + args.tours))
+    first = val[0] if args.split == "val" else val[-1] + 1
+    seeds = list(range(first, first + args.tours))
+    settings = list(
+        itertools.product(("gt", "horizon_net"), args.verifiers, args.thresholds or [None])
     )
     rows = []
     for seed in seeds:
         tour = args.out / f"tour_{seed}"
         if not (tour / "zind_data.json").is_file():
             generate_tour(tour, synth_options(seed, data))
-        for layouts in ("gt", "horizon_net"):
-            for verifier in args.verifiers:
-                out = args.out / f"out_{seed}_{layouts}_{verifier}"
-                options = ReconstructOptions(
-                    layouts=layouts,
-                    verifier=verifier,
-                    model=str(args.model) if verifier == "onnx" and args.model else None,
-                )
-                start = time.perf_counter()
-                reconstruct(tour, out, options)
-                seconds = time.perf_counter() - start
-                report = evaluate_outputs(out, tour / "zind_data.json")
-                overall = report.verifier.overall if report.verifier else None
-                row = {
-                    "seed": seed,
-                    "layouts": layouts,
-                    "verifier": verifier,
-                    "panos": report.poses.panos,
-                    "localized_pct": report.poses.localized_percent,
-                    "iou": report.floorplan.iou,
-                    "precision": None if overall is None else overall.precision,
-                    "recall": None if overall is None else overall.recall,
-                    "seconds": round(seconds, 1),
-                }
-                rows.append(row)
-                print(json.dumps(row), flush=True)
-    print("\nmeans over tours (localized %, IoU, verifier precision / recall):")
-    for layouts in ("gt", "horizon_net"):
-        for verifier in args.verifiers:
-            part = [r for r in rows if r["layouts"] == layouts and r["verifier"] == verifier]
-
-            def mean(key: str, part: list = part) -> float:
-                values = [r[key] for r in part if r[key] is not None]
-                return float(np.mean(values)) if values else float("nan")
-
-            print(
-                f"{layouts:12s} {verifier:10s} localized {mean('localized_pct'):5.1f} %  "
-                f"IoU {mean('iou'):.3f}  precision {mean('precision'):.3f}  "
-                f"recall {mean('recall'):.3f}  ({len(part)} tours)"
+        for layouts, verifier, threshold in settings:
+            out = args.out / f"out_{seed}_{layouts}_{verifier}_{threshold or 'default'}"
+            options = ReconstructOptions(
+                layouts=layouts,
+                verifier=verifier,
+                model=str(args.model) if verifier == "onnx" and args.model else None,
+                threshold=threshold,
             )
+            start = time.perf_counter()
+            reconstruct(tour, out, options)
+            seconds = time.perf_counter() - start
+            report = evaluate_outputs(out, tour / "zind_data.json")
+            overall = report.verifier.overall if report.verifier else None
+            row = {
+                "seed": seed,
+                "layouts": layouts,
+                "verifier": verifier,
+                "threshold": threshold,
+                "panos": report.poses.panos,
+                "localized_pct": report.poses.localized_percent,
+                "rotation_deg_median": report.poses.rotation_error_deg_median,
+                "iou": report.floorplan.iou,
+                "precision": None if overall is None else overall.precision,
+                "recall": None if overall is None else overall.recall,
+                "seconds": round(seconds, 1),
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print(f"\nmeans over {len(seeds)} {args.split} tours (seeds {seeds[0]}-{seeds[-1]}):")
+    for setting in settings:
+        part = [r for r in rows if (r["layouts"], r["verifier"], r["threshold"]) == setting]
+
+        def mean(key: str, part: list = part) -> float:
+            values = [r[key] for r in part if r[key] is not None]
+            return float(np.mean(values)) if values else float("nan")
+
+        layouts, verifier, threshold = setting
+        print(
+            f"{layouts:12s} {verifier:10s} threshold {threshold or 'default'!s:8s} "
+            f"localized {mean('localized_pct'):5.1f} %  IoU {mean('iou'):.3f}  "
+            f"median rot. {mean('rotation_deg_median'):.2f} deg  "
+            f"precision {mean('precision'):.3f}  recall {mean('recall'):.3f}"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
     return 0
