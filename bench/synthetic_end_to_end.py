@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
+from pipeline.files import atomic_write_json  # noqa: E402
 from pipeline.options import ReconstructOptions  # noqa: E402
 from pipeline.run import reconstruct  # noqa: E402
 from pipeline.synth.generate import generate_tour  # noqa: E402
@@ -47,6 +48,13 @@ def main() -> int:
         "--thresholds", nargs="+", type=float, help="edge thresholds (default: the verifier's)"
     )
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "synthetic_e2e")
+    parser.add_argument(
+        "--choose-edge-threshold",
+        type=Path,
+        metavar="CARD",
+        help="with --split val and several --thresholds: write the chosen pose-graph edge "
+        "threshold into this model card (rule: EDGE_THRESHOLD_RULE)",
+    )
     args = parser.parse_args()
     data = json.loads(args.config.read_text())["data"]
     val = tour_seeds(data)["val"]
@@ -105,7 +113,38 @@ def main() -> int:
         )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
+    if args.choose_edge_threshold:
+        if args.split != "val" or not args.thresholds or args.verifiers != ["onnx"]:
+            parser.error(
+                "--choose-edge-threshold needs --split val --verifiers onnx --thresholds ..."
+            )
+        choose_edge_threshold(args.choose_edge_threshold, rows, seeds, sys.argv[1:])
     return 0
+
+
+EDGE_THRESHOLD_RULE = (
+    "the highest threshold whose floorplan IoU, averaged over GT and noisy layouts on the "
+    "validation tours, is within 0.02 of the best (fewer wrong edges when IoU is tied)"
+)
+
+
+def choose_edge_threshold(card_path: Path, rows: list[dict], seeds: list[int], argv) -> None:
+    thresholds = sorted({r["threshold"] for r in rows})
+    mean_iou = {
+        t: float(np.mean([r["iou"] for r in rows if r["threshold"] == t])) for t in thresholds
+    }
+    best = max(mean_iou.values())
+    chosen = max(t for t in thresholds if mean_iou[t] >= best - 0.02)
+    card = json.loads(card_path.read_text())
+    card["edge_threshold"] = {
+        "value": chosen,
+        "rule": EDGE_THRESHOLD_RULE,
+        "command": "python bench/synthetic_end_to_end.py " + " ".join(argv),
+        "validation_tours": [seeds[0], seeds[-1]],
+        "mean_iou_by_threshold": {str(t): round(v, 4) for t, v in mean_iou.items()},
+    }
+    atomic_write_json(card_path, card)
+    print(f"edge threshold {chosen} written to {card_path} (mean IoU {mean_iou[chosen]:.3f})")
 
 
 if __name__ == "__main__":

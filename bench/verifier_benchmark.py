@@ -49,7 +49,7 @@ def run_source(tour_dir: Path, source: str, verifier: OnnxVerifier) -> dict:
     scores = verifier.score(hypotheses, tour, bevs)
     score_seconds = time.perf_counter() - start
     labels = hypothesis_labels(hypotheses, tour)
-    threshold = verifier.default_threshold
+    threshold = verifier.classification_threshold  # the card's PR-curve operating point
     result = {
         "source": source,
         "panos": len(tour.pano_ids),
@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> None:
     card = verifier.card
     print(f"model {args.model} ({args.model.stat().st_size / 1e6:.1f} MB), input "
           f"{len(card.channels)} views {card.size}px @ {card.resolution_m} m, "
-          f"threshold {card.threshold}, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")  # fmt: skip
+          f"threshold {card.threshold} (pose-graph edges: {verifier.default_threshold}), "
+          f"OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")  # fmt: skip
     tour_dir = args.tour
     scratch = None
     if not (tour_dir / "zind_data.json").is_file():

@@ -118,10 +118,14 @@ class ModelCard:
     channels: list[str]  # e.g. ["floor_a", "floor_b", "ceiling_a", "ceiling_b"], 3 each (RGB)
     mean: float
     std: float
-    threshold: float
+    threshold: float  # classification: the operating point on the held-out PR curve
     door_resolution_m: float | None = None  # for door_* channels
     geometry_name: str | None = None  # the second input, when the model takes one
     geometry_features: tuple[str, ...] = ()
+    #: The minimum score for a pose-graph edge, when the card sets one apart from
+    #: ``threshold``: chosen end to end on held-out tours, where the pose graph's cluster and
+    #: cycle checks drop many false positives, so a lower cut localizes more.
+    edge_threshold: float | None = None
 
     @staticmethod
     def read(model_path: Path) -> ModelCard:
@@ -149,6 +153,9 @@ class ModelCard:
                 ),
                 geometry_name=None if geometry is None else str(geometry["name"]),
                 geometry_features=() if geometry is None else tuple(geometry["features"]),
+                edge_threshold=(
+                    float(card["edge_threshold"]["value"]) if "edge_threshold" in card else None
+                ),
             )
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise TourError(f"{card_path}: malformed model card ({error!r})") from None
@@ -321,7 +328,10 @@ class OnnxVerifier:
                 f"({self.card.input_name}, {expected_channels} channels, {self.card.size}x{self.card.size})"
             )
         self._check_geometry_input(model_path, inputs)
-        self.default_threshold = self.card.threshold
+        self.classification_threshold = self.card.threshold
+        self.default_threshold = (
+            self.card.threshold if self.card.edge_threshold is None else self.card.edge_threshold
+        )
         self.batch_size = batch_size
 
     def _check_geometry_input(self, model_path: Path, inputs: list) -> None:

@@ -37,7 +37,10 @@ def test_card_matches_model_and_training_config(verifier, card):
     assert card["sha256"] == file_sha256(DEFAULT_MODEL)
     config = json.loads((ROOT / "configs" / "verifier.json").read_text())
     assert card["input"] == config["input"]
-    assert 0.0 < card["threshold"] < 1.0 and verifier.default_threshold == card["threshold"]
+    assert 0.0 < card["threshold"] < 1.0 and verifier.classification_threshold == card["threshold"]
+    # Pose-graph edges use the card's end-to-end threshold when it sets one.
+    edge = card.get("edge_threshold", {"value": card["threshold"]})["value"]
+    assert 0.0 < edge < 1.0 and verifier.default_threshold == edge
     assert DEFAULT_MODEL.stat().st_size <= 25e6
     assert card["model"]["parameters"] <= 5_000_000
     assert card["model"]["flops_per_sample"] <= 1e9
@@ -54,7 +57,7 @@ def test_scores_right_alignments_high_and_wrong_ones_low(verifier, tmp_path):
     labels = hypothesis_labels(hypotheses, tour)
     assert labels.sum() >= 5 and (~labels).sum() >= 50
     scores = verifier.score(hypotheses, tour, render_tour_bevs(tour))
-    accepted = scores >= verifier.default_threshold
+    accepted = scores >= verifier.classification_threshold
     recall = accepted[labels].mean()
     false_positive_rate = accepted[~labels].mean()
     # Ranking: the chance that a right alignment outscores a wrong one (0.5 at random).
