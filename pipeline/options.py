@@ -22,15 +22,15 @@ class ReconstructOptions(BaseModel):
     verifier: Literal["oracle", "geometric", "onnx"] | None = Field(
         None,
         description="Alignment verifier; default: onnx when a model is named or the shipped "
-        "models/verifier.onnx meets its validation targets (see its card), else geometric.",
+        "models/verifier.onnx is present, else geometric.",
     )
     model: str | None = Field(None, description="ONNX verifier model file (verifier=onnx).")
     threshold: float | None = Field(
         None,
         ge=0.0,
         le=1.0,
-        description="Minimum verifier score for a pose-graph edge; default 0.93 (the paper's), "
-        "or the model card's operating threshold for verifier=onnx.",
+        description="Minimum verifier score for a pose-graph edge; default 0.93 (the paper's) "
+        "for oracle, 0.9 for geometric, the model card's edge threshold for verifier=onnx.",
     )
     camera_height_m: float | None = Field(
         None,

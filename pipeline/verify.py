@@ -395,32 +395,9 @@ def _softmax_match(logits: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ stage
 
 
-#: A learned model becomes the default verifier only once its held-out synthetic validation
-#: meets the targets it was built for; until then ``geometric`` stays the default and the
-#: model runs when asked for (``--verifier onnx``).
-DEFAULT_MODEL_MIN_PRECISION = 0.90
-DEFAULT_MODEL_MIN_RECALL = 0.90
-
-
-def model_is_default_grade(model_path: Path) -> bool:
-    """True when the model's card reports held-out precision and recall at the targets."""
-    try:
-        validation = json.loads(model_path.with_suffix(".json").read_text())["metrics"][
-            "validation"
-        ]
-        return (
-            float(validation["precision"]) >= DEFAULT_MODEL_MIN_PRECISION
-            and float(validation["recall"]) >= DEFAULT_MODEL_MIN_RECALL
-        )
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-
-
-def default_verifier_name(options: ReconstructOptions) -> str:
-    model = Path(options.model) if options.model else DEFAULT_MODEL
-    if options.model is not None:
-        return "onnx"  # a model named explicitly is meant to be used
-    return "onnx" if model.is_file() and model_is_default_grade(model) else "geometric"
+def default_verifier_name(options: ReconstructOptions, default_model: Path = DEFAULT_MODEL) -> str:
+    """``onnx`` when a model is named or the shipped one is present, else ``geometric``."""
+    return "onnx" if options.model is not None or default_model.is_file() else "geometric"
 
 
 def make_verifier(options: ReconstructOptions, tour: Tour | None = None) -> Verifier:

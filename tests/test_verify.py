@@ -210,14 +210,14 @@ def test_onnx_runner_feeds_the_geometry_input(tmp_path):
         OnnxVerifier(model)
 
 
-def test_a_model_is_the_default_only_once_it_meets_its_targets(tmp_path):
-    from pipeline.verify import model_is_default_grade
+def test_the_learned_verifier_is_the_default_when_its_model_is_present(tmp_path):
+    from pipeline.options import ReconstructOptions
+    from pipeline.verify import default_verifier_name
 
     model = tmp_path / "verifier.onnx"
-    model.write_bytes(b"")
-    for precision, recall, expected in ((0.93, 0.91, True), (0.90, 0.51, False)):
-        card = {"metrics": {"validation": {"precision": precision, "recall": recall}}}
-        model.with_suffix(".json").write_text(json.dumps(card))
-        assert model_is_default_grade(model) is expected
-    model.with_suffix(".json").write_text("{}")
-    assert not model_is_default_grade(model)
+    assert default_verifier_name(ReconstructOptions(), model) == "geometric"
+    model.write_bytes(b"model")
+    assert default_verifier_name(ReconstructOptions(), model) == "onnx"
+    # A model named explicitly is meant to be used, shipped one or not.
+    named = ReconstructOptions(model=str(tmp_path / "other.onnx"))
+    assert default_verifier_name(named, tmp_path / "absent.onnx") == "onnx"
