@@ -149,6 +149,19 @@ def door_view_mask(wdo_start: np.ndarray, wdo_end: np.ndarray) -> np.ndarray:
     return mask > 0
 
 
+def _warp_window(
+    view: np.ndarray,
+    pose: np.ndarray,
+    window: tuple[int, int, int, int],
+    interpolation: int = cv2.INTER_LINEAR,
+) -> np.ndarray:
+    """``bev.warp_to`` on the SIZE grid at RESOLUTION_M, computed only inside (x, y, w, h)."""
+    x, y, w, h = window
+    matrix = bev_lib.warp_matrix(pose, view.shape[0], RESOLUTION_M, SIZE, RESOLUTION_M)
+    matrix[:, 2] -= (x, y)
+    return cv2.warpAffine(view, matrix, (w, h), flags=interpolation, borderValue=0)
+
+
 def _door_view_ncc(floor_a, mask_b_in_a, floor_b_in_a, wedge_a) -> float | None:
     """NCC of a's floor texture and b's, where a looks through its W/D/O onto b's floor."""
     region = wedge_a & mask_b_in_a
@@ -279,28 +292,26 @@ def geometric_features(
             bTa = cv.inverse(aTb)
             views, colours = [], []
             for this, other, pose_, wdo in ((a, b, aTb, wa), (b, a, bTa, wb)):
-                floor_this = small[this][0]
+                wedge_full = door_view_mask(wdo.start, wdo.end)
+                # Only the wedge's bounding box matters: warp just that window.
+                x, y, w, h = cv2.boundingRect(wedge_full.astype(np.uint8))
+                if w == 0 or h == 0:
+                    continue
+                window = (slice(y, y + h), slice(x, x + w))
+                wedge = wedge_full[window]
                 floor_other, _, mask_other = small[other]
-                warped_floor = bev_lib.warp_to(floor_other, pose_, RESOLUTION_M, SIZE, RESOLUTION_M)
+                warped_floor = _warp_window(floor_other, pose_, (x, y, w, h))
                 warped_mask = (
-                    bev_lib.warp_to(
-                        mask_other.astype(np.uint8),
-                        pose_,
-                        RESOLUTION_M,
-                        SIZE,
-                        RESOLUTION_M,
-                        cv2.INTER_NEAREST,
-                    )
+                    _warp_window(mask_other.view(np.uint8), pose_, (x, y, w, h), cv2.INTER_NEAREST)
                     > 0
                 )
-                wedge = door_view_mask(wdo.start, wdo.end)
-                value = _door_view_ncc(floor_this, warped_mask, warped_floor, wedge)
+                value = _door_view_ncc(small[this][0][window], warped_mask, warped_floor, wedge)
                 if value is not None:
                     views.append(value)
                 if door_view_colour:
-                    lab_other = bev_lib.warp_to(lab[other], pose_, RESOLUTION_M, SIZE, RESOLUTION_M)
+                    lab_other = _warp_window(lab[other], pose_, (x, y, w, h))
                     seen = _door_view_colour(
-                        lab[this], small[this][2], lab_other, warped_mask, wedge
+                        lab[this][window], small[this][2][window], lab_other, warped_mask, wedge
                     )
                     if seen is not None:
                         colours.append(seen)

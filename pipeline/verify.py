@@ -358,11 +358,15 @@ class OnnxVerifier:
     def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
         n = len(hypotheses)
         scores = np.zeros(n)
+        geometry = None
+        if self.card.geometry_name is not None:
+            # All at once: the per-pano preparation (room shapes, downsampled views) is then
+            # done once per call, not once per batch.
+            geometry = geometry_inputs(hypotheses, tour, bevs, self.card.geometry_features)
         for start in range(0, n, self.batch_size):
             index = np.arange(start, min(start + self.batch_size, n))
-            batch = hypotheses.subset(index)
             inputs = verifier_inputs(
-                batch,
+                hypotheses.subset(index),
                 bevs,
                 self.card.size,
                 self.card.resolution_m,
@@ -371,10 +375,8 @@ class OnnxVerifier:
                 door_resolution_m=self.card.door_resolution_m,
             )
             feeds = {self.card.input_name: (inputs - self.card.mean) / self.card.std}
-            if self.card.geometry_name is not None:
-                feeds[self.card.geometry_name] = geometry_inputs(
-                    batch, tour, bevs, self.card.geometry_features
-                )
+            if geometry is not None:
+                feeds[self.card.geometry_name] = geometry[index]
             logits = self.session.run(None, feeds)[0]
             scores[index] = _softmax_match(logits)
             if progress is not None:
