@@ -56,6 +56,13 @@ def tour_seeds(data: dict) -> dict[str, list[int]]:
     # The held-out tours follow the training ones unless the config places them.
     first_val = int(data.get("val_first_seed", first + n_train))
     train = list(range(first, first + n_train))
+    # More training tours from a second, separate seed range (``extra_train``), so a
+    # larger run keeps the same held-out tours and reuses the first run's cache.
+    extra = data.get("extra_train")
+    if extra:
+        train += list(
+            range(int(extra["first_seed"]), int(extra["first_seed"]) + int(extra["tours"]))
+        )
     val = list(range(first_val, first_val + n_val))
     assert not set(train) & set(val), "training and held-out tours must be disjoint"
     return {"train": train, "val": val}
