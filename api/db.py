@@ -125,6 +125,9 @@ class WorkerBeat(Base):
     processes: Mapped[int] = mapped_column(Integer, default=1)  # its pool's size
 
 
+#: One SQLite database file, several processes and threads: wait for locks, share connections.
+SQLITE_CONNECT_ARGS = {"timeout": 30, "check_same_thread": False}
+
 _engines: dict[tuple[int, str], Engine] = {}
 
 
@@ -134,7 +137,7 @@ def get_engine(url: str) -> Engine:
     engine = _engines.get(key)
     if engine is None:
         if url.startswith("sqlite"):
-            engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+            engine = create_engine(url, connect_args=SQLITE_CONNECT_ARGS)
 
             @event.listens_for(engine, "connect")
             def _sqlite_pragmas(connection, _record) -> None:  # noqa: ANN001
@@ -194,7 +197,7 @@ def read_session(url: str) -> Session:
     if maker is None:
         if url.startswith("sqlite"):
             # Deferred (plain) transactions: a read must not take the write lock.
-            engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+            engine = create_engine(url, connect_args=SQLITE_CONNECT_ARGS)
             get_engine(url)  # the tables
         else:
             engine = get_engine(url).execution_options(isolation_level="AUTOCOMMIT")

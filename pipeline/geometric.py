@@ -264,7 +264,7 @@ def geometric_features(
             floor_b, ceiling_b, mask_b = small[b]
             warped_mask = (
                 bev_lib.warp_to(
-                    mask_b.astype(np.uint8),
+                    mask_b.view(np.uint8),
                     aTb,
                     RESOLUTION_M,
                     SIZE,
