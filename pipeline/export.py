@@ -362,6 +362,7 @@ def build_report(
         "posegraph": {
             "pair_edges": len(poses.edges),
             "dropped_outliers": poses.dropped_outliers,
+            "refused_clashes": poses.refused_clashes,
             "error_before": round(poses.error_before, 6),
             "error_after": round(poses.error_after, 6),
         },

@@ -3,8 +3,11 @@
 1. Edges: hypotheses scoring at least the threshold. The hypotheses of one pano
    pair that agree with each other (within SALVe's tolerances) form a cluster;
    the pair's measurement is the heaviest cluster's score-weighted mean.
-2. Connected components; a maximum spanning tree (heaviest pair edges first)
-   gives the initial poses.
+2. A maximum spanning forest (heaviest pair edges first) gives the initial
+   poses. Given the rooms' layouts it refuses any join that would stand one
+   pano's wall deep inside the floor another pano sees as free (a wrong
+   cross-wall door puts a whole room through its neighbour); the groups stay
+   apart unless a later edge joins them cleanly (``clash_free_groups``).
 3. Cycle consistency: an edge that disagrees with the tree-initialised poses
    by more than the tolerances is dropped as an outlier.
 4. Pose-graph optimisation with GTSAM (Pose2, BetweenFactorPose2 with a Huber
@@ -22,8 +25,10 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+import shapely
 
 from pipeline import conventions as cv
+from pipeline.data import RoomLayout
 from pipeline.hypotheses import Hypotheses
 
 CLUSTER_ROTATION_RAD = np.deg2rad(5.0)
@@ -79,6 +84,7 @@ class PoseGraphResult:
     error_before: float = 0.0
     error_after: float = 0.0
     dropped_outliers: int = 0
+    refused_clashes: int = 0  # edges refused because their join put a wall through free floor
     notes: list[str] = field(default_factory=list)
 
 
@@ -171,6 +177,86 @@ def spanning_tree_poses(nodes: list[int], edges: list[PairEdge]) -> dict[int, np
     return poses
 
 
+#: Free-space clash (``clash_free_groups``): a share of one pano's contour lies deeper than
+#: CLASH_DEPTH_M inside another's room (``RoomShapes.clash``). Chosen on 20 synthetic validation
+#: tours (GT and noisy layouts; docs/verifier.md, "Pose graph: free-space clashes").
+CLASH_DEPTH_M = 0.5
+CLASH_SHARE = 0.3
+CLASH_CONTOUR_SAMPLES = 64
+
+
+@dataclass
+class RoomShapes:
+    """What the clash test needs of each pano's layout, computed once."""
+
+    inner: list  # shapely geometry per pano: the room shrunk by CLASH_DEPTH_M
+    contour: list[np.ndarray]  # (CLASH_CONTOUR_SAMPLES, 2) boundary samples per pano
+    weight: list[np.ndarray]  # their layout confidence, summing to 1 per pano
+
+    @classmethod
+    def of(cls, layouts: list[RoomLayout]) -> RoomShapes:
+        inner, contour, weight = [], [], []
+        for layout in layouts:
+            polygon = layout.polygon
+            shape = shapely.make_valid(shapely.Polygon(polygon).simplify(0.02))
+            inner.append(shape.buffer(-CLASH_DEPTH_M))
+            closed = np.vstack([polygon, polygon[:1]])
+            position = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
+            targets = np.linspace(0.0, position[-1], CLASH_CONTOUR_SAMPLES, endpoint=False)
+            contour.append(
+                np.column_stack([np.interp(targets, position, closed[:, k]) for k in (0, 1)])
+            )
+            # uncertain walls (far, or predicted with doubt) count for less
+            confidence = np.interp(
+                targets, position, np.append(layout.confidence, layout.confidence[0])
+            )
+            weight.append(confidence / max(confidence.sum(), 1e-9))
+        return cls(inner, contour, weight)
+
+    def clash(self, p: int, q: int, pTq: np.ndarray) -> bool:
+        """Does either put more than CLASH_SHARE of its (confidence-weighted) contour
+        deeper than CLASH_DEPTH_M inside the other's room, with q at ``pTq``?"""
+        for this, other, pose_ in ((p, q, pTq), (q, p, cv.inverse(pTq))):
+            points = cv.transform_points(pose_, self.contour[other])
+            inside = shapely.contains_xy(self.inner[this], points[:, 0], points[:, 1])
+            if float(self.weight[other] @ inside) > CLASH_SHARE:
+                return True
+        return False
+
+
+def clash_free_groups(
+    n: int, edges: list[PairEdge], shapes: RoomShapes
+) -> tuple[list[list[int]], dict[int, np.ndarray], int]:
+    """Maximum spanning forest (heaviest edge first) that never joins two groups into a clash.
+
+    An edge joining two groups places every pano of one beside every pano of the other;
+    if any two of them clash (``RoomShapes.clash``) the edge is refused and the groups stay
+    apart unless a later edge joins them cleanly. Returns the groups, each pano's pose in
+    its group's frame, and how many edges were refused.
+    """
+    group = {i: [i] for i in range(n)}
+    of = list(range(n))
+    poses = {i: cv.pose(0.0, 0.0, 0.0) for i in range(n)}
+    refused = 0
+    for edge in sorted(edges, key=lambda e: -e.weight):
+        ga, gb = of[edge.a], of[edge.b]
+        if ga == gb:
+            continue
+        # b's group into a's frame: T maps b-group coordinates to a-group coordinates
+        T = cv.compose(cv.compose(poses[edge.a], edge.aTb), cv.inverse(poses[edge.b]))
+        moved = {q: cv.compose(T, poses[q]) for q in group[gb]}
+        if any(
+            shapes.clash(p, q, cv.between(poses[p], moved[q])) for p in group[ga] for q in group[gb]
+        ):
+            refused += 1
+            continue
+        poses.update(moved)
+        for q in group[gb]:
+            of[q] = ga
+        group[ga].extend(group.pop(gb))
+    return [sorted(g) for g in group.values()], poses, refused
+
+
 def _residual(edge: PairEdge, poses: dict[int, np.ndarray]) -> tuple[float, float]:
     predicted = cv.between(poses[edge.a], poses[edge.b])
     return (
@@ -210,10 +296,17 @@ def estimate_poses(
     scores: np.ndarray,
     threshold: float,
     progress: Callable[[float], None] | None = None,
+    layouts: list[RoomLayout] | None = None,
 ) -> PoseGraphResult:
+    """Poses per component. With ``layouts`` (each pano's room, in pano_ids order) the
+    initial forest refuses joins that put a wall through another pano's free floor."""
     n = len(pano_ids)
     edges = pair_edges(hypotheses, scores, threshold)
-    components = _components(n, edges)
+    refused = 0
+    if layouts is not None:
+        components, forest, refused = clash_free_groups(n, edges, RoomShapes.of(layouts))
+    else:
+        components = _components(n, edges)
     kept_edges: list[PairEdge] = []
     wTi: dict[int, np.ndarray] = {}
     error_before = error_after = 0.0
@@ -222,11 +315,17 @@ def estimate_poses(
     for done, nodes in enumerate(sorted(components, key=lambda c: min(c))):
         nodes = sorted(nodes)
         node_set = set(nodes)
-        own = [e for e in edges if e.a in node_set]
+        own = [e for e in edges if e.a in node_set and e.b in node_set]
+        dropped += sum(
+            1 for e in edges if (e.a in node_set) != (e.b in node_set) and e.a in node_set
+        )
         if len(nodes) == 1:
             results.append(([nodes[0]], [], {nodes[0]: cv.pose(0, 0, 0)}))
             continue
-        initial = spanning_tree_poses(nodes, own)
+        if layouts is not None:
+            initial = {i: forest[i] for i in nodes}
+        else:
+            initial = spanning_tree_poses(nodes, own)
         consistent = []
         for edge in own:
             translation, rotation = _residual(edge, initial)
@@ -274,4 +373,5 @@ def estimate_poses(
         error_before=error_before,
         error_after=error_after,
         dropped_outliers=dropped,
+        refused_clashes=refused,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline import conventions as cv
+from pipeline.data import RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import estimate_poses
 
@@ -80,3 +81,44 @@ def test_nothing_verified_leaves_every_pano_alone():
     result = estimate_poses(pano_ids, hypotheses, np.array([0.1]), threshold=0.93)
     assert result.components == [["a"], ["b"], ["c"]]
     assert not result.accepted.any()
+
+
+def _square_room(half: float) -> RoomLayout:
+    polygon = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    return RoomLayout("room", polygon, np.ones(4), [], 1.45, 2.5, "gt")
+
+
+def test_a_join_that_puts_a_wall_through_free_floor_is_refused():
+    # Three rooms in a row (a and b 6 m wide, c 4 m), each pano at its room's centre. The
+    # heaviest edge is wrong: it puts c's whole room inside a's. Right edges a-b and b-c
+    # place c where it is; only the clash test can tell them apart.
+    pano_ids = ["a", "b", "c"]
+    truth = np.array([cv.pose(0, 0, 0), cv.pose(6.2, 0, 0), cv.pose(11.4, 0, 0)])
+    layouts = [_square_room(3.0), _square_room(3.0), _square_room(2.0)]
+    right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    wrong = (0, 2, cv.pose(0.0, 0.0, 0.0))
+    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    scores = np.array([0.9, 0.9, 0.99])
+
+    blind = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5)
+    assert blind.accepted[2]  # without layouts the heaviest edge wins
+    result = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5, layouts=layouts)
+    assert result.components == [pano_ids]
+    assert result.accepted.tolist() == [True, True, False]
+    assert result.refused_clashes == 1
+    translation, rotation = _aligned_errors(result.wTi, truth, pano_ids)
+    assert translation.max() < 1e-3 and rotation.max() < 1e-6
+
+
+def test_rooms_side_by_side_do_not_clash():
+    # Two rooms across a 0.2 m wall: touching, not clashing, so the join is kept.
+    pano_ids = ["a", "b"]
+    edge = (0, 1, cv.pose(6.2, 0.0, 0.0))
+    result = estimate_poses(
+        pano_ids,
+        _hypotheses(pano_ids, [edge]),
+        np.array([0.9]),
+        threshold=0.5,
+        layouts=[_square_room(3.0), _square_room(3.0)],
+    )
+    assert result.components == [pano_ids] and result.refused_clashes == 0
