@@ -185,6 +185,15 @@ CLASH_SHARE = 0.3
 CLASH_CONTOUR_SAMPLES = 64
 
 
+def _near_segment(
+    points: np.ndarray, start: np.ndarray, end: np.ndarray, distance: float
+) -> np.ndarray:
+    """Which of ``points`` lie within ``distance`` of the segment ``start``-``end``."""
+    direction = end - start
+    t = np.clip((points - start) @ direction / max(float(direction @ direction), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(points - (start + t[:, None] * direction), axis=1) < distance
+
+
 @dataclass
 class RoomShapes:
     """What the clash test needs of each pano's layout, computed once."""
@@ -210,6 +219,10 @@ class RoomShapes:
             confidence = np.interp(
                 targets, position, np.append(layout.confidence, layout.confidence[0])
             )
+            # an opening is no wall: across it the next room's floor goes on
+            for wdo in layout.wdos:
+                if wdo.kind == "opening":
+                    confidence[_near_segment(contour[-1], wdo.start, wdo.end, 0.15)] = 0.0
             weight.append(confidence / max(confidence.sum(), 1e-9))
         return cls(inner, contour, weight)
 

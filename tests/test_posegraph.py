@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.data import RoomLayout
+from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import estimate_poses
 
@@ -122,3 +122,25 @@ def test_rooms_side_by_side_do_not_clash():
         layouts=[_square_room(3.0), _square_room(3.0)],
     )
     assert result.components == [pano_ids] and result.refused_clashes == 0
+
+
+def test_an_opening_is_no_wall():
+    # Pano b stands in an open-plan space: its layout closes the space with a virtual
+    # boundary (an opening) that runs through the free floor pano a sees. Without the
+    # opening that boundary would be a wall through a's floor and the join refused.
+    pano_ids = ["a", "b"]
+    polygon_a = np.array([[-3.0, -5.0], [3.0, -5.0], [3.0, 5.0], [-3.0, 5.0]])
+    room_a = RoomLayout("a", polygon_a, np.ones(4), [], 1.45, 2.5, "gt")
+    polygon_b = np.array([[1.5, -5.0], [3.0, -5.0], [3.0, 5.0], [1.5, 5.0]])
+    opening = WDO("opening", np.array([1.5, 5.0]), np.array([1.5, -5.0]))
+    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(0.0, 0.0, 0.0))])
+
+    def join(wdos: list) -> int:
+        room_b = RoomLayout("b", polygon_b, np.ones(4), wdos, 1.45, 2.5, "gt")
+        result = estimate_poses(
+            pano_ids, hypotheses, np.array([0.9]), threshold=0.5, layouts=[room_a, room_b]
+        )
+        return result.refused_clashes
+
+    assert join([]) == 1
+    assert join([opening]) == 0
