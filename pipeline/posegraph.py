@@ -201,6 +201,9 @@ class RoomShapes:
     inner: list  # shapely geometry per pano: the room shrunk by CLASH_DEPTH_M
     contour: list[np.ndarray]  # (CLASH_CONTOUR_SAMPLES, 2) boundary samples per pano
     weight: list[np.ndarray]  # their layout confidence, summing to 1 per pano
+    radius: (
+        np.ndarray
+    )  # (n,) farthest contour point from the camera: rooms farther apart cannot clash
 
     @classmethod
     def of(cls, layouts: list[RoomLayout]) -> RoomShapes:
@@ -224,7 +227,8 @@ class RoomShapes:
                 if wdo.kind == "opening":
                     confidence[_near_segment(contour[-1], wdo.start, wdo.end, 0.15)] = 0.0
             weight.append(confidence / max(confidence.sum(), 1e-9))
-        return cls(inner, contour, weight)
+        radius = np.array([np.linalg.norm(c, axis=1).max() for c in contour])
+        return cls(inner, contour, weight, radius)
 
     def clash(self, p: int, q: int, pTq: np.ndarray) -> bool:
         """Does either put more than CLASH_SHARE of its (confidence-weighted) contour
@@ -259,7 +263,10 @@ def clash_free_groups(
         T = cv.compose(cv.compose(poses[edge.a], edge.aTb), cv.inverse(poses[edge.b]))
         moved = {q: cv.compose(T, poses[q]) for q in group[gb]}
         if any(
-            shapes.clash(p, q, cv.between(poses[p], moved[q])) for p in group[ga] for q in group[gb]
+            shapes.clash(p, q, cv.between(poses[p], moved[q]))
+            for p in group[ga]
+            for q in group[gb]
+            if np.hypot(*(poses[p][:2] - moved[q][:2])) < shapes.radius[p] + shapes.radius[q]
         ):
             refused += 1
             continue
