@@ -35,6 +35,7 @@ from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import Tour
 from pipeline.hypotheses import Hypotheses
+from pipeline.layout import sample_contour
 
 RESOLUTION_M = 0.05
 SIZE = int(bev_lib.EXTENT_M / RESOLUTION_M)
@@ -97,15 +98,6 @@ WEIGHTS = {
         ]
     ),
 }
-
-
-def _sample_contour(polygon: np.ndarray, count: int = CONTOUR_SAMPLES) -> np.ndarray:
-    """``count`` points evenly spaced along a closed contour."""
-    closed = np.vstack([polygon, polygon[:1]])
-    lengths = np.hypot(*np.diff(closed, axis=0).T)
-    position = np.concatenate([[0.0], np.cumsum(lengths)])
-    targets = np.linspace(0.0, position[-1], count, endpoint=False)
-    return np.column_stack([np.interp(targets, position, closed[:, k]) for k in (0, 1)])
 
 
 def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
@@ -214,7 +206,7 @@ def geometric_features(
     shapes = {
         pid: shapely.make_valid(Polygon(tour.layouts[pid].polygon).simplify(0.02)) for pid in ids
     }
-    samples = {pid: _sample_contour(tour.layouts[pid].polygon) for pid in ids}
+    samples = {pid: sample_contour(tour.layouts[pid].polygon, CONTOUR_SAMPLES)[0] for pid in ids}
     inner = {pid: shapes[pid].buffer(-PENETRATION_DEPTH_M) for pid in ids}
     small = {}
     for pid in ids:

@@ -33,6 +33,20 @@ def boundary_confidence(
     return 1.0 / (1.0 + sigma_m / CONFIDENCE_SIGMA_M)
 
 
+def sample_contour(
+    polygon: np.ndarray, count: int, values: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``count`` points evenly spaced along a closed contour, and per-vertex ``values``
+    (e.g. confidence) interpolated to them."""
+    closed = np.vstack([polygon, polygon[:1]])
+    position = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
+    targets = np.linspace(0.0, position[-1], count, endpoint=False)
+    points = np.column_stack([np.interp(targets, position, closed[:, k]) for k in (0, 1)])
+    if values is None:
+        return points, None
+    return points, np.interp(targets, position, np.append(values, values[:1]))
+
+
 def _clean_polygon(points: np.ndarray, source: str) -> np.ndarray:
     """Drop repeated vertices (ZInD annotations repeat some) and check the rest."""
     keep = np.ones(len(points), dtype=bool)

@@ -30,6 +30,7 @@ import shapely
 from pipeline import conventions as cv
 from pipeline.data import RoomLayout
 from pipeline.hypotheses import Hypotheses
+from pipeline.layout import sample_contour
 
 CLUSTER_ROTATION_RAD = np.deg2rad(5.0)
 CLUSTER_TRANSLATION_M = 0.3
@@ -201,31 +202,23 @@ class RoomShapes:
     inner: list  # shapely geometry per pano: the room shrunk by CLASH_DEPTH_M
     contour: list[np.ndarray]  # (CLASH_CONTOUR_SAMPLES, 2) boundary samples per pano
     weight: list[np.ndarray]  # their layout confidence, summing to 1 per pano
-    radius: (
-        np.ndarray
-    )  # (n,) farthest contour point from the camera: rooms farther apart cannot clash
+    radius: np.ndarray  # farthest contour point per pano: rooms farther apart cannot clash
 
     @classmethod
     def of(cls, layouts: list[RoomLayout]) -> RoomShapes:
         inner, contour, weight = [], [], []
         for layout in layouts:
-            polygon = layout.polygon
-            shape = shapely.make_valid(shapely.Polygon(polygon).simplify(0.02))
+            shape = shapely.make_valid(shapely.Polygon(layout.polygon).simplify(0.02))
             inner.append(shape.buffer(-CLASH_DEPTH_M))
-            closed = np.vstack([polygon, polygon[:1]])
-            position = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
-            targets = np.linspace(0.0, position[-1], CLASH_CONTOUR_SAMPLES, endpoint=False)
-            contour.append(
-                np.column_stack([np.interp(targets, position, closed[:, k]) for k in (0, 1)])
-            )
             # uncertain walls (far, or predicted with doubt) count for less
-            confidence = np.interp(
-                targets, position, np.append(layout.confidence, layout.confidence[0])
+            points, confidence = sample_contour(
+                layout.polygon, CLASH_CONTOUR_SAMPLES, layout.confidence
             )
+            contour.append(points)
             # an opening is no wall: across it the next room's floor goes on
             for wdo in layout.wdos:
                 if wdo.kind == "opening":
-                    confidence[_near_segment(contour[-1], wdo.start, wdo.end, 0.15)] = 0.0
+                    confidence[_near_segment(points, wdo.start, wdo.end, 0.15)] = 0.0
             weight.append(confidence / max(confidence.sum(), 1e-9))
         radius = np.array([np.linalg.norm(c, axis=1).max() for c in contour])
         return cls(inner, contour, weight, radius)
@@ -327,18 +320,17 @@ def estimate_poses(
         components, forest, refused = clash_free_groups(n, edges, RoomShapes.of(layouts))
     else:
         components = _components(n, edges)
+    component_of_node = {node: k for k, nodes in enumerate(components) for node in nodes}
+    # edges the clash test left between groups
+    dropped = sum(component_of_node[e.a] != component_of_node[e.b] for e in edges)
     kept_edges: list[PairEdge] = []
     wTi: dict[int, np.ndarray] = {}
     error_before = error_after = 0.0
-    dropped = 0
     results = []
     for done, nodes in enumerate(sorted(components, key=lambda c: min(c))):
         nodes = sorted(nodes)
         node_set = set(nodes)
         own = [e for e in edges if e.a in node_set and e.b in node_set]
-        dropped += sum(
-            1 for e in edges if (e.a in node_set) != (e.b in node_set) and e.a in node_set
-        )
         if len(nodes) == 1:
             results.append(([nodes[0]], [], {nodes[0]: cv.pose(0, 0, 0)}))
             continue
