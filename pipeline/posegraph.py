@@ -199,17 +199,22 @@ def _near_segment(
 class RoomShapes:
     """What the clash test needs of each pano's layout, computed once."""
 
-    inner: list  # shapely geometry per pano: the room shrunk by CLASH_DEPTH_M
+    inner: list  # shapely geometry per pano: the room shrunk by ``depth_m``
     contour: list[np.ndarray]  # (CLASH_CONTOUR_SAMPLES, 2) boundary samples per pano
     weight: list[np.ndarray]  # their layout confidence, summing to 1 per pano
     radius: np.ndarray  # farthest contour point per pano: rooms farther apart cannot clash
+    depth_m: float = CLASH_DEPTH_M
+    share: float = CLASH_SHARE
 
     @classmethod
-    def of(cls, layouts: list[RoomLayout]) -> RoomShapes:
+    def of(
+        cls, layouts: list[RoomLayout], depth_m: float = CLASH_DEPTH_M, share: float = CLASH_SHARE
+    ) -> RoomShapes:
+        """From each pano's layout, in pano order."""
         inner, contour, weight = [], [], []
         for layout in layouts:
             shape = shapely.make_valid(shapely.Polygon(layout.polygon).simplify(0.02))
-            inner.append(shape.buffer(-CLASH_DEPTH_M))
+            inner.append(shape.buffer(-depth_m))
             # uncertain walls (far, or predicted with doubt) count for less
             points, confidence = sample_contour(
                 layout.polygon, CLASH_CONTOUR_SAMPLES, layout.confidence
@@ -221,15 +226,15 @@ class RoomShapes:
                     confidence[_near_segment(points, wdo.start, wdo.end, 0.15)] = 0.0
             weight.append(confidence / max(confidence.sum(), 1e-9))
         radius = np.array([np.linalg.norm(c, axis=1).max() for c in contour])
-        return cls(inner, contour, weight, radius)
+        return cls(inner, contour, weight, radius, depth_m, share)
 
     def clash(self, p: int, q: int, pTq: np.ndarray) -> bool:
-        """Does either put more than CLASH_SHARE of its (confidence-weighted) contour
-        deeper than CLASH_DEPTH_M inside the other's room, with q at ``pTq``?"""
+        """Does either put more than ``share`` of its (confidence-weighted) contour deeper
+        than ``depth_m`` inside the other's room, with q at ``pTq``?"""
         for this, other, pose_ in ((p, q, pTq), (q, p, cv.inverse(pTq))):
             points = cv.transform_points(pose_, self.contour[other])
             inside = shapely.contains_xy(self.inner[this], points[:, 0], points[:, 1])
-            if float(self.weight[other] @ inside) > CLASH_SHARE:
+            if float(self.weight[other] @ inside) > self.share:
                 return True
         return False
 
@@ -309,15 +314,15 @@ def estimate_poses(
     scores: np.ndarray,
     threshold: float,
     progress: Callable[[float], None] | None = None,
-    layouts: list[RoomLayout] | None = None,
+    rooms: RoomShapes | None = None,
 ) -> PoseGraphResult:
-    """Poses per component. With ``layouts`` (each pano's room, in pano_ids order) the
-    initial forest refuses joins that put a wall through another pano's free floor."""
+    """Poses per component. With ``rooms`` (``RoomShapes.of`` the layouts, in pano_ids
+    order) the initial forest refuses joins that put a wall through another pano's free floor."""
     n = len(pano_ids)
     edges = pair_edges(hypotheses, scores, threshold)
     refused = 0
-    if layouts is not None:
-        components, forest, refused = clash_free_groups(n, edges, RoomShapes.of(layouts))
+    if rooms is not None:
+        components, forest, refused = clash_free_groups(n, edges, rooms)
     else:
         components = _components(n, edges)
     component_of_node = {node: k for k, nodes in enumerate(components) for node in nodes}
@@ -334,7 +339,7 @@ def estimate_poses(
         if len(nodes) == 1:
             results.append(([nodes[0]], [], {nodes[0]: cv.pose(0, 0, 0)}))
             continue
-        if layouts is not None:
+        if rooms is not None:
             initial = {i: forest[i] for i in nodes}
         else:
             initial = spanning_tree_poses(nodes, own)

@@ -125,7 +125,7 @@ def _compute(
             scored.scores,
             scored.threshold,
             progress=report,
-            layouts=[tour.layouts[pid] for pid in tour.pano_ids],
+            rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids]),
         )
     if stage == "stitch":
         return stitch.stitch_floorplan(tour.layouts, workspace.load("posegraph"), progress=report)

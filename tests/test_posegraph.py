@@ -7,7 +7,7 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
-from pipeline.posegraph import estimate_poses
+from pipeline.posegraph import RoomShapes, estimate_poses
 
 
 def _hypotheses(pano_ids, edges):
@@ -102,7 +102,9 @@ def test_a_join_that_puts_a_wall_through_free_floor_is_refused():
 
     blind = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5)
     assert blind.accepted[2]  # without layouts the heaviest edge wins
-    result = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5, layouts=layouts)
+    result = estimate_poses(
+        pano_ids, hypotheses, scores, threshold=0.5, rooms=RoomShapes.of(layouts)
+    )
     assert result.components == [pano_ids]
     assert result.accepted.tolist() == [True, True, False]
     assert result.refused_clashes == 1
@@ -119,7 +121,7 @@ def test_rooms_side_by_side_do_not_clash():
         _hypotheses(pano_ids, [edge]),
         np.array([0.9]),
         threshold=0.5,
-        layouts=[_square_room(3.0), _square_room(3.0)],
+        rooms=RoomShapes.of([_square_room(3.0), _square_room(3.0)]),
     )
     assert result.components == [pano_ids] and result.refused_clashes == 0
 
@@ -138,7 +140,11 @@ def test_an_opening_is_no_wall():
     def join(wdos: list) -> int:
         room_b = RoomLayout("b", polygon_b, np.ones(4), wdos, 1.45, 2.5, "gt")
         result = estimate_poses(
-            pano_ids, hypotheses, np.array([0.9]), threshold=0.5, layouts=[room_a, room_b]
+            pano_ids,
+            hypotheses,
+            np.array([0.9]),
+            threshold=0.5,
+            rooms=RoomShapes.of([room_a, room_b]),
         )
         return result.refused_clashes
 
