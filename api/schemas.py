@@ -9,7 +9,8 @@ from pydantic import BaseModel, Field, HttpUrl
 
 from api.core.config import Settings
 from api.db import Job
-from worker.flow import RESULT_FILES, STAGES
+from pipeline.export import OUTPUT_FILES
+from worker.flow import STAGES
 
 
 def iso(value: dt.datetime | None) -> str | None:
@@ -39,7 +40,7 @@ def job_links(job: Job) -> dict[str, str]:
     if job.state == "uploading":
         links.update(panos=f"{base}/panos", commit=f"{base}/commit")
     if job.state == "succeeded" and job.files_removed_at is None:
-        for name in RESULT_FILES:
+        for name in OUTPUT_FILES:
             links[name] = f"{base}/{name}"
         links["alignments"] = f"{base}/alignments"
     return links

@@ -12,7 +12,6 @@ from shapely.geometry import shape
 from pipeline.conventions import WDO_TYPES
 from pipeline.export import OUTPUT_FILES
 
-WDO_KINDS = WDO_TYPES
 ALIGNMENT_FIELDS = (
     "id", "pano_a", "pano_b", "wdo_type", "wdo_a", "wdo_b", "rotation_case", "relative_pose",
     "score", "accepted", "decision",
@@ -87,7 +86,7 @@ def validate_geojson(data: dict, pano_ids: list[str] | None = None) -> None:
                 geometry["type"] in ("Polygon", "MultiPolygon"),
                 f"{where}: floor must be a (Multi)Polygon",
             )
-        elif kind in WDO_KINDS:
+        elif kind in WDO_TYPES:
             for key in ("pano_id", "component"):
                 _require(key in props, f"{where}: {kind} property {key} missing")
             _require(
@@ -114,7 +113,7 @@ def validate_alignments(data: list) -> None:
     for index, item in enumerate(data):
         missing = [key for key in ALIGNMENT_FIELDS if key not in item]
         _require(not missing, f"alignments.json: item {index} lacks {missing}")
-        _require(item["wdo_type"] in WDO_KINDS, f"alignments.json: item {index} wdo_type")
+        _require(item["wdo_type"] in WDO_TYPES, f"alignments.json: item {index} wdo_type")
         _require(item["rotation_case"] in (0, 180), f"alignments.json: item {index} rotation_case")
         _require(
             set(item["relative_pose"]) >= {"x", "y", "yaw_deg"},

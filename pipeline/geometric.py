@@ -225,6 +225,18 @@ def geometric_features(
             for pid in small
         }
     extra = len(DOOR_VIEW_COLOUR_FEATURES) if door_view_colour else 0
+    wedges: dict[tuple[str, int], tuple[tuple[int, int, int, int], np.ndarray]] = {}
+
+    def door_wedge(pid: str, wdo_index: int):
+        """Bounding box and pixels of the wedge a pano sees through one of its W/D/O, once each."""
+        key = (pid, wdo_index)
+        if key not in wedges:
+            wdo = tour.layouts[pid].wdos[wdo_index]
+            mask = door_view_mask(wdo.start, wdo.end)
+            x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
+            wedges[key] = ((x, y, w, h), mask[y : y + h, x : x + w])
+        return wedges[key]
+
     features = np.zeros((len(hypotheses), len(FEATURES) + extra))
     for k in range(len(hypotheses)):
         a, b = ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]]
@@ -283,14 +295,13 @@ def geometric_features(
         if a in small and b in small and hypotheses.rotation_case[k] == 180:
             bTa = cv.inverse(aTb)
             views, colours = [], []
-            for this, other, pose_, wdo in ((a, b, aTb, wa), (b, a, bTa, wb)):
-                wedge_full = door_view_mask(wdo.start, wdo.end)
+            sides = ((a, b, aTb, int(hypotheses.wdo_a[k])), (b, a, bTa, int(hypotheses.wdo_b[k])))
+            for this, other, pose_, wdo_index in sides:
                 # Only the wedge's bounding box matters: warp just that window.
-                x, y, w, h = cv2.boundingRect(wedge_full.astype(np.uint8))
+                (x, y, w, h), wedge = door_wedge(this, wdo_index)
                 if w == 0 or h == 0:
                     continue
                 window = (slice(y, y + h), slice(x, x + w))
-                wedge = wedge_full[window]
                 floor_other, _, mask_other = small[other]
                 warped_floor = _warp_window(floor_other, pose_, (x, y, w, h))
                 warped_mask = (

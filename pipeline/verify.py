@@ -166,9 +166,7 @@ class ModelCard:
 #: rotation case and W/D/O type, one-hot. What a 9.6 m, 0.15 m/px view shows only as a few
 #: pixels (a wall cutting through the other room) is one number here. A model card names
 #: the ones its model takes, in order; these are the names the pipeline can compute.
-GEOMETRY_INPUTS = (
-    *FEATURES, *DOOR_VIEW_COLOUR_FEATURES, "case_180", "door", "window", "opening"
-)  # fmt: skip
+GEOMETRY_INPUTS = (*FEATURES, *DOOR_VIEW_COLOUR_FEATURES, "case_180", *cv.WDO_TYPES)
 
 
 def geometry_inputs(
@@ -182,7 +180,7 @@ def geometry_inputs(
     features = geometric_features(hypotheses, tour, bevs, door_view_colour=colour)
     columns = list(FEATURES) + (list(DOOR_VIEW_COLOUR_FEATURES) if colour else [])
     kinds = {"case_180": hypotheses.rotation_case == 180}
-    kinds.update({t: hypotheses.wdo_type == t for t in ("door", "window", "opening")})
+    kinds.update({t: hypotheses.wdo_type == t for t in cv.WDO_TYPES})
     table = np.zeros((len(hypotheses), len(names)), np.float32)
     for j, name in enumerate(names):
         table[:, j] = kinds[name] if name in kinds else features[:, columns.index(name)]
@@ -200,8 +198,7 @@ def wdo_centres(hypotheses: Hypotheses, layouts: dict) -> np.ndarray:
     ids = hypotheses.pano_ids
     out = np.zeros((len(hypotheses), 2))
     for k in range(len(hypotheses)):
-        wdo = layouts[ids[hypotheses.pano_a[k]]].wdos[int(hypotheses.wdo_a[k])]
-        out[k] = (np.asarray(wdo.start, float) + np.asarray(wdo.end, float)) / 2.0
+        out[k] = layouts[ids[hypotheses.pano_a[k]]].wdos[int(hypotheses.wdo_a[k])].centre
     return out
 
 

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from pipeline.bev import render_tour_bevs
+from pipeline.files import file_sha256
 from pipeline.hypotheses import generate
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.tour import load_tour
-from pipeline.verify import DEFAULT_MODEL, OnnxVerifier, file_sha256, hypothesis_labels
+from pipeline.verify import DEFAULT_MODEL, OnnxVerifier, hypothesis_labels
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_SEED = 987_654

@@ -14,8 +14,9 @@ from pipeline import bev as bev_lib
 from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
 from pipeline.data import TourError
+from pipeline.files import file_sha256
 from pipeline.hypotheses import Hypotheses
-from pipeline.verify import OnnxVerifier, file_sha256, verifier_inputs
+from pipeline.verify import OnnxVerifier, verifier_inputs
 
 SIZE = 32
 RESOLUTION = 0.25

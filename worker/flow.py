@@ -23,7 +23,6 @@ from sqlalchemy import func, select, update
 
 from api.core.config import Settings
 from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
-from pipeline.export import OUTPUT_FILES
 from pipeline.run import STAGES, Workspace
 
 log = logging.getLogger("panoplan.worker")
@@ -38,7 +37,6 @@ STAGE_WEIGHTS = {
     "stitch": 0.05,
     "export": 0.05,
 }
-RESULT_FILES = OUTPUT_FILES
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from api.db import (
 from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
 from api.errors import ApiError, not_found, validation_details, validation_message
 from api.schemas import IncrementalCreate, RestartBody, job_view
+from pipeline.export import OUTPUT_FILES
 from pipeline.files import atomic_write_bytes
 from worker import flow
 
@@ -685,7 +686,7 @@ def restart_job(
     workspace = Workspace(paths.out)
     if from_scratch:
         workspace.clear()
-        for name in flow.RESULT_FILES:
+        for name in OUTPUT_FILES:
             (paths.out / name).unlink(missing_ok=True)
     session.query(VerifyChunk).filter(VerifyChunk.job_id == job.id).delete()
     # Resume: keep the timings of the stages whose output is still on disk.

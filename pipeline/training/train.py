@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pipeline.files import file_sha256
 from pipeline.training import dataset, metrics
 from pipeline.training.model import (
     build,
@@ -33,7 +34,6 @@ from pipeline.training.model import (
     input_channels,
     parameter_count,
 )
-from pipeline.verify import file_sha256
 
 # Channel layout of the cached inputs (the config's channel order): which
 # colour channels belong to pano a and pano b, for photometric jitter per camera.
