@@ -65,7 +65,12 @@ def _reconstruct(args: argparse.Namespace) -> int:
     progress = StageProgress(enabled=not args.quiet)
     try:
         report = reconstruct(
-            args.tour_dir, args.out, options, progress=progress, resume=args.resume
+            args.tour_dir,
+            args.out,
+            options,
+            progress=progress,
+            resume=args.resume,
+            decisions=args.decisions,
         )
     finally:
         progress.close()
@@ -115,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--threshold", type=float, help=fields["threshold"].description)
     rec.add_argument("--camera-height-m", type=float, help=fields["camera_height_m"].description)
     rec.add_argument("--resume", action="store_true", help="continue at the first unfinished stage")
+    rec.add_argument(
+        "--decisions",
+        type=Path,
+        help="an alignments.json of this run (e.g. OUT/alignments.json once annotated) whose "
+        "accept / reject decisions override the verifier; with --resume only the pose graph, "
+        "stitching and export run again",
+    )
     rec.add_argument("--quiet", action="store_true", help="no progress bars")
     rec.set_defaults(func=_reconstruct)
 

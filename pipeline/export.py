@@ -16,11 +16,11 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import __version__
 from pipeline import conventions as cv
-from pipeline.data import Tour
+from pipeline.data import Tour, TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.hypotheses import Hypotheses
 from pipeline.options import ReconstructOptions
-from pipeline.posegraph import PoseGraphResult
+from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
 
@@ -33,6 +33,10 @@ ROOM_PALETTE = [
     (214, 232, 246), (220, 240, 220), (246, 226, 214), (236, 220, 242), (214, 244, 244),
     (240, 240, 208), (228, 228, 228), (246, 214, 228), (206, 226, 236), (230, 246, 214),
 ]  # fmt: skip
+
+
+def _count(decisions: np.ndarray | None, value: int) -> int:
+    return 0 if decisions is None else int((decisions == value).sum())
 
 
 def _round(values, digits: int = 4) -> list:
@@ -159,14 +163,24 @@ def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) 
     }
 
 
+DECISION_NAMES = {ACCEPT: "accept", REJECT: "reject", 0: None}
+DECISION_VALUES = {name: value for value, name in DECISION_NAMES.items()}
+
+
+def alignment_id(k: int) -> str:
+    """The stable id of hypothesis ``k`` within its job."""
+    return f"h{k:06d}"
+
+
 def alignments_json(
     hypotheses: Hypotheses, scored: ScoredHypotheses, poses: PoseGraphResult
 ) -> list[dict]:
     ids = hypotheses.pano_ids
     order = np.argsort(-scored.scores, kind="stable")
+    decisions = poses.decisions if poses.decisions is not None else np.zeros(len(hypotheses))
     return [
         {
-            "id": f"h{k:06d}",
+            "id": alignment_id(k),
             "pano_a": ids[hypotheses.pano_a[k]],
             "pano_b": ids[hypotheses.pano_b[k]],
             "wdo_type": str(hypotheses.wdo_type[k]),
@@ -180,10 +194,44 @@ def alignments_json(
             },
             "score": round(float(scored.scores[k]), 6),
             "accepted": bool(poses.accepted[k]),
-            "decision": None,
+            "decision": DECISION_NAMES[int(decisions[k])],
         }
         for k in order
     ]
+
+
+def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
+    """The annotators' decisions recorded in an ``alignments.json`` of this run's hypotheses,
+    as ``ACCEPT`` / ``REJECT`` / 0 per hypothesis. Each item is checked against the hypothesis
+    its id names, so a file of another tour or of other layouts is refused, not misapplied."""
+    try:
+        items = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise TourError(f"{path}: cannot read the alignments ({error})") from error
+    if not isinstance(items, list):
+        raise TourError(f"{path}: expected a list of alignments (alignments.json)")
+    decisions = np.zeros(len(hypotheses), dtype=np.int8)
+    ids = hypotheses.pano_ids
+    index_of = {alignment_id(k): k for k in range(len(hypotheses))}
+    for index, item in enumerate(items):
+        where = f"{path}: item {index}"
+        if not isinstance(item, dict) or item.get("decision") is None:
+            continue
+        if item["decision"] not in DECISION_VALUES:
+            raise TourError(f"{where}: decision {item['decision']!r}; give accept, reject or null")
+        k = index_of.get(item.get("id"))
+        if k is None or (item.get("pano_a"), item.get("pano_b"), item.get("wdo_a"),
+                         item.get("wdo_b"), item.get("rotation_case")) != (
+            ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]], int(hypotheses.wdo_a[k]),
+            int(hypotheses.wdo_b[k]), int(hypotheses.rotation_case[k]),
+        ):  # fmt: skip
+            raise TourError(
+                f"{where}: id {item.get('id')!r} names no hypothesis of this run with those "
+                "panos and W/D/O; decisions apply only to the alignments of the same tour, "
+                "layouts and options"
+            )
+        decisions[k] = DECISION_VALUES[item["decision"]]
+    return decisions
 
 
 # ------------------------------------------------------------------ drawing
@@ -363,6 +411,8 @@ def build_report(
             "pair_edges": len(poses.edges),
             "dropped_outliers": poses.dropped_outliers,
             "refused_clashes": poses.refused_clashes,
+            "annotator_accepted": _count(poses.decisions, ACCEPT),
+            "annotator_rejected": _count(poses.decisions, REJECT),
             "error_before": round(poses.error_before, 6),
             "error_after": round(poses.error_after, 6),
         },

@@ -15,6 +15,10 @@
 
 Component 0 is the largest (most panos); ties go to the one with more edges.
 Each component has its own frame, anchored at its first pano.
+
+An annotator's decisions (``decisions``: ``ACCEPT`` / ``REJECT`` per hypothesis) override
+the verifier: a rejected hypothesis is never an edge; an accepted one always is, is joined
+before every other edge and is exempt from the clash test and the outlier check.
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ SIGMA_ALONG_WALL_M = 0.05
 SIGMA_ACROSS_WALL_M = {0: 0.05, 180: 0.2}
 SIGMA_ROTATION_RAD = np.deg2rad(1.0)
 HUBER_K = 1.345
+#: An annotator's word on a hypothesis (``decisions`` arrays; 0: none).
+ACCEPT, REJECT = 1, -1
 RANGE_SCALE_M = 1.5  # about a camera height: depth error ~ 1 + (d / h)^2
 
 
@@ -55,6 +61,12 @@ class PairEdge:
     rotation_case: int = 0  # of the heaviest hypothesis
     wdo_angle_b: float = 0.0  # its W/D/O direction in b's frame
     wdo_range: float = 0.0  # its W/D/O distance from the cameras, m
+    forced: bool = False  # an annotator accepted one of its hypotheses
+
+    @property
+    def priority(self) -> tuple[bool, float]:
+        """Order of joining: accepted edges first, then the heaviest."""
+        return self.forced, self.weight
 
     def noise_model(self) -> gtsam.noiseModel.Base:
         """Huber-robust Gaussian, anisotropic along / across the matched wall (in b's frame)."""
@@ -86,6 +98,7 @@ class PoseGraphResult:
     error_after: float = 0.0
     dropped_outliers: int = 0
     refused_clashes: int = 0  # edges refused because their join put a wall through free floor
+    decisions: np.ndarray | None = None  # the annotator's word per hypothesis, as given
     notes: list[str] = field(default_factory=list)
 
 
@@ -95,9 +108,20 @@ def _mean_pose(poses: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.array([*(weights @ poses[:, :2]), yaw])
 
 
-def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> list[PairEdge]:
-    """One measurement per pano pair from its passing hypotheses (heaviest consistent cluster)."""
-    passing = np.flatnonzero(scores >= threshold)
+def pair_edges(
+    hypotheses: Hypotheses,
+    scores: np.ndarray,
+    threshold: float,
+    decisions: np.ndarray | None = None,
+) -> list[PairEdge]:
+    """One measurement per pano pair from its passing hypotheses (heaviest consistent cluster).
+
+    ``decisions`` (per hypothesis: ``ACCEPT``, ``REJECT`` or 0): accepted ones pass whatever
+    their score and their cluster wins its pair; rejected ones never pass."""
+    if decisions is None:
+        decisions = np.zeros(len(scores), dtype=np.int8)
+    accepted = decisions == ACCEPT
+    passing = np.flatnonzero(((scores >= threshold) | accepted) & (decisions != REJECT))
     by_pair: dict[tuple[int, int], list[int]] = defaultdict(list)
     for k in passing:
         by_pair[(int(hypotheses.pano_a[k]), int(hypotheses.pano_b[k]))].append(int(k))
@@ -108,7 +132,8 @@ def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> 
         rotation_gap = np.abs(cv.wrap_angle(poses[:, None, 2] - poses[None, :, 2]))
         translation_gap = np.linalg.norm(poses[:, None, :2] - poses[None, :, :2], axis=2)
         agree = (rotation_gap < CLUSTER_ROTATION_RAD) & (translation_gap < CLUSTER_TRANSLATION_M)
-        support = agree.astype(float) @ scores[members]
+        # an accepted hypothesis outweighs any number of scored ones
+        support = agree.astype(float) @ (scores[members] + len(members) * accepted[members])
         best = int(np.argmax(support))
         cluster = members[agree[best]]
         top = cluster[np.argmax(scores[cluster])]
@@ -127,6 +152,7 @@ def pair_edges(hypotheses: Hypotheses, scores: np.ndarray, threshold: float) -> 
                 int(hypotheses.rotation_case[top]),
                 float(hypotheses.wdo_angle_b[top]),
                 float(hypotheses.wdo_range[top]),
+                forced=bool(accepted[cluster].any()),
             )
         )
     return edges
@@ -164,7 +190,7 @@ def spanning_tree_poses(nodes: list[int], edges: list[PairEdge]) -> dict[int, np
     poses = {root: cv.pose(0.0, 0.0, 0.0)}
     frontier = list(adjacency[root])
     while frontier and len(poses) < len(nodes):
-        frontier.sort(key=lambda e: e.weight)
+        frontier.sort(key=lambda e: e.priority)
         edge = frontier.pop()
         if edge.a in poses and edge.b not in poses:
             poses[edge.b] = cv.compose(poses[edge.a], edge.aTb)
@@ -253,14 +279,14 @@ def clash_free_groups(
     of = list(range(n))
     poses = {i: cv.pose(0.0, 0.0, 0.0) for i in range(n)}
     refused = 0
-    for edge in sorted(edges, key=lambda e: -e.weight):
+    for edge in sorted(edges, key=lambda e: e.priority, reverse=True):
         ga, gb = of[edge.a], of[edge.b]
         if ga == gb:
             continue
         # b's group into a's frame: T maps b-group coordinates to a-group coordinates
         T = cv.compose(cv.compose(poses[edge.a], edge.aTb), cv.inverse(poses[edge.b]))
         moved = {q: cv.compose(T, poses[q]) for q in group[gb]}
-        if any(
+        if not edge.forced and any(
             shapes.clash(p, q, cv.between(poses[p], moved[q]))
             for p in group[ga]
             for q in group[gb]
@@ -315,11 +341,13 @@ def estimate_poses(
     threshold: float,
     progress: Callable[[float], None] | None = None,
     rooms: RoomShapes | None = None,
+    decisions: np.ndarray | None = None,
 ) -> PoseGraphResult:
     """Poses per component. With ``rooms`` (``RoomShapes.of`` the layouts, in pano_ids
-    order) the initial forest refuses joins that put a wall through another pano's free floor."""
+    order) the initial forest refuses joins that put a wall through another pano's free floor.
+    ``decisions``: an annotator's word per hypothesis (see ``pair_edges``)."""
     n = len(pano_ids)
-    edges = pair_edges(hypotheses, scores, threshold)
+    edges = pair_edges(hypotheses, scores, threshold, decisions)
     refused = 0
     if rooms is not None:
         components, forest, refused = clash_free_groups(n, edges, rooms)
@@ -346,7 +374,9 @@ def estimate_poses(
         consistent = []
         for edge in own:
             translation, rotation = _residual(edge, initial)
-            if translation <= OUTLIER_TRANSLATION_M and rotation <= OUTLIER_ROTATION_RAD:
+            if edge.forced or (
+                translation <= OUTLIER_TRANSLATION_M and rotation <= OUTLIER_ROTATION_RAD
+            ):
                 consistent.append(edge)
             else:
                 dropped += 1
@@ -391,4 +421,5 @@ def estimate_poses(
         error_after=error_after,
         dropped_outliers=dropped,
         refused_clashes=refused,
+        decisions=decisions,
     )

@@ -25,6 +25,8 @@ from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
 
 STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
+#: What an annotator's decisions change.
+RESOLVED_STAGES = ("posegraph", "stitch", "export")
 
 #: progress(stage, fraction of that stage done in [0, 1])
 Progress = Callable[[str, float], None]
@@ -126,6 +128,7 @@ def _compute(
             scored.threshold,
             progress=report,
             rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids]),
+            decisions=workspace.load("decisions") if workspace.done("decisions") else None,
         )
     if stage == "stitch":
         return stitch.stitch_floorplan(tour.layouts, workspace.load("posegraph"), progress=report)
@@ -210,16 +213,32 @@ def join_verify(workspace: Workspace, n_chunks: int, seconds: float | None = Non
     return StageResult("verify", seconds or joined.seconds, len(joined.scores))
 
 
+def apply_decisions(workspace: Workspace, decisions: np.ndarray) -> bool:
+    """Keep an annotator's decisions (``posegraph.ACCEPT`` / ``REJECT`` / 0 per hypothesis)
+    for the pose graph; if they changed, its stage and those after it must run again.
+    Returns whether they changed."""
+    if workspace.done("decisions") and np.array_equal(workspace.load("decisions"), decisions):
+        return False
+    workspace.save("decisions", decisions)
+    for stage in RESOLVED_STAGES:
+        workspace.path(stage).unlink(missing_ok=True)
+    return True
+
+
 def reconstruct(
     tour_dir: Path | str,
     out_dir: Path | str,
     options: ReconstructOptions | None = None,
     progress: Progress = _no_progress,
     resume: bool = False,
+    decisions: Path | str | None = None,
 ) -> dict:
     """Run every stage; returns the report (also written to OUT_DIR/report.json).
 
     The tour is validated before anything is written, so bad input leaves OUT_DIR untouched.
+    ``decisions``: an ``alignments.json`` of the same run whose accept / reject decisions
+    override the verifier in the pose graph (with ``resume``, only the stages from the pose
+    graph on run again).
     """
     options = options or ReconstructOptions()
     workspace = Workspace(Path(out_dir))
@@ -229,6 +248,10 @@ def reconstruct(
             "resume it with the same options, or run without --resume"
         )
     for stage in STAGES:
+        if stage == "posegraph" and decisions is not None:
+            apply_decisions(
+                workspace, export.read_decisions(decisions, workspace.load("hypotheses"))
+            )
         if resume and workspace.done(stage):
             continue
         run_stage(stage, tour_dir, workspace, options, progress)

@@ -7,7 +7,7 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
-from pipeline.posegraph import RoomShapes, estimate_poses
+from pipeline.posegraph import ACCEPT, REJECT, RoomShapes, estimate_poses
 
 
 def _hypotheses(pano_ids, edges):
@@ -150,3 +150,42 @@ def test_an_opening_is_no_wall():
 
     assert join([]) == 1
     assert join([opening]) == 0
+
+
+def test_an_annotators_decisions_override_the_verifier():
+    # The three rooms in a row again, without layouts: the heaviest edge (wrong) puts c
+    # inside a. Rejecting it leaves the right path; accepting a right edge that scored
+    # below the threshold makes it an edge, joined first.
+    pano_ids = ["a", "b", "c"]
+    truth = np.array([cv.pose(0, 0, 0), cv.pose(6.2, 0, 0), cv.pose(11.4, 0, 0)])
+    right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    hypotheses = _hypotheses(pano_ids, [*right, (0, 2, cv.pose(0.0, 0.0, 0.0))])
+    scores = np.array([0.9, 0.1, 0.99])
+
+    blind = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5)
+    assert blind.accepted.tolist() == [True, False, True]
+    decisions = np.array([0, ACCEPT, REJECT], dtype=np.int8)
+    result = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5, decisions=decisions)
+    assert result.components == [pano_ids]
+    assert result.accepted.tolist() == [True, True, False]
+    translation, rotation = _aligned_errors(result.wTi, truth, pano_ids)
+    assert translation.max() < 1e-3 and rotation.max() < 1e-6
+    assert [e.forced for e in result.edges] == [False, True]
+
+
+def test_an_accepted_edge_is_kept_through_a_clash():
+    # The annotator's word stands even where the clash test would refuse the join.
+    pano_ids = ["a", "b"]
+    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(0.5, 0.0, 0.0))])
+    rooms = RoomShapes.of([_square_room(3.0), _square_room(2.0)])
+    refused = estimate_poses(pano_ids, hypotheses, np.array([0.9]), threshold=0.5, rooms=rooms)
+    assert refused.refused_clashes == 1 and refused.components == [["a"], ["b"]]
+    kept = estimate_poses(
+        pano_ids,
+        hypotheses,
+        np.array([0.9]),
+        threshold=0.5,
+        rooms=rooms,
+        decisions=np.array([ACCEPT], dtype=np.int8),
+    )
+    assert kept.components == [pano_ids] and kept.refused_clashes == 0

@@ -241,3 +241,54 @@ def test_resume_refuses_other_options(tour_dir, tmp_path, capsys):
         ]
     )
     assert code == 2 and "other options" in capsys.readouterr().err
+
+
+def _reconstruct(tour_dir, out, *extra) -> int:
+    args = ["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"]
+    return main([*args, *extra])
+
+
+def test_annotator_decisions_rerun_only_the_pose_graph_and_are_kept(tour_dir, tmp_path):
+    out = tmp_path / "out"
+    assert _reconstruct(tour_dir, out) == 0
+    workspace = Workspace(out)
+    verified_at = workspace.path("verify").stat().st_mtime_ns
+    alignments = json.loads((out / "alignments.json").read_text())
+    used = [item for item in alignments if item["accepted"]]
+    assert used
+    # The annotator rejects every alignment the pose graph used: nothing joins the panos.
+    for item in used:
+        item["decision"] = "reject"
+    decided = tmp_path / "annotated.json"
+    decided.write_text(json.dumps(alignments))
+    assert _reconstruct(tour_dir, out, "--resume", "--decisions", str(decided)) == 0
+
+    assert workspace.path("verify").stat().st_mtime_ns == verified_at
+    validate_outputs(out, _pano_ids(tour_dir))
+    report = json.loads((out / "report.json").read_text())
+    assert report["components"] == [1, 1, 1]
+    assert report["posegraph"]["annotator_rejected"] == len(used)
+    rewritten = {item["id"]: item for item in json.loads((out / "alignments.json").read_text())}
+    for item in used:
+        assert rewritten[item["id"]]["decision"] == "reject"
+        assert not rewritten[item["id"]]["accepted"]
+
+
+def test_decisions_of_another_run_are_refused(tour_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _reconstruct(tour_dir, out) == 0
+    alignments = json.loads((out / "alignments.json").read_text())
+    alignments[0]["pano_b"] = "someone_else"
+    alignments[0]["decision"] = "accept"
+    decided = tmp_path / "annotated.json"
+    decided.write_text(json.dumps(alignments))
+    geojson_before = (out / "floorplan.geojson").read_bytes()
+    assert _reconstruct(tour_dir, out, "--resume", "--decisions", str(decided)) == 2
+    message = capsys.readouterr().err
+    assert f"{decided}: item 0: id '{alignments[0]['id']}' names no hypothesis" in message
+    assert (out / "floorplan.geojson").read_bytes() == geojson_before
+
+    alignments[0]["pano_b"], alignments[0]["decision"] = alignments[1]["pano_b"], "maybe"
+    decided.write_text(json.dumps(alignments))
+    assert _reconstruct(tour_dir, out, "--resume", "--decisions", str(decided)) == 2
+    assert "item 0: decision 'maybe'; give accept, reject or null" in capsys.readouterr().err
