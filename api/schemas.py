@@ -32,6 +32,12 @@ class RestartBody(BaseModel):
     model_config = {"extra": "forbid"}
 
     from_scratch: bool = Field(False, description="Drop every stage output and start over.")
+    apply_decisions: bool = Field(
+        False,
+        description="Re-solve a succeeded job with the annotators' accept / reject decisions "
+        "(PATCH /alignments/{id}): rejected alignments are never pose-graph edges, accepted "
+        "ones always are. Only the pose graph, stitching and export run again.",
+    )
 
 
 def job_links(job: Job) -> dict[str, str]:

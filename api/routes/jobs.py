@@ -667,6 +667,33 @@ def cancel_job(
     return job_view(job, settings)
 
 
+def _apply_decisions(job: Job, out: Path, workspace: Any) -> None:
+    """Hand the decisions recorded in the job's alignments.json to its pose graph."""
+    from pipeline.data import TourError
+    from pipeline.export import read_decisions
+    from pipeline.run import apply_decisions
+
+    if job.state != "succeeded":
+        raise ApiError(
+            409,
+            "wrong_state",
+            f"the job is {job.state}: only a succeeded job's alignments can be re-solved",
+        )
+    if not (workspace.done("hypotheses") and workspace.done("verify")):
+        raise ApiError(
+            409,
+            "decisions_unavailable",
+            "the job's verified alignments are no longer on disk; restart it from scratch",
+        )
+    try:
+        decisions = read_decisions(out / "alignments.json", workspace.load("hypotheses"))
+    except TourError as error:
+        # the message names the file; the caller knows it as alignments.json, not by its path
+        message = str(error).replace(str(out / "alignments.json"), "alignments.json")
+        raise ApiError(409, "decisions_unavailable", message) from error
+    apply_decisions(workspace, decisions)
+
+
 @router.post("/{job_id}/restart", status_code=202, summary="Run an ended job again")
 def restart_job(
     job: JobDep,
@@ -679,11 +706,21 @@ def restart_job(
         raise ApiError(
             409, "files_removed", "the job's files were removed after its retention time"
         )
-    from_scratch = bool(body and body.from_scratch) or job.state == "succeeded"
+    body = body or RestartBody()
+    if body.apply_decisions and body.from_scratch:
+        raise ApiError(
+            422,
+            "invalid_request",
+            "apply_decisions re-solves the verified alignments and from_scratch drops them: "
+            "give one of the two",
+        )
     from pipeline.run import Workspace
 
     paths = flow.job_paths(settings, job.id)
     workspace = Workspace(paths.out)
+    if body.apply_decisions:
+        _apply_decisions(job, paths.out, workspace)
+    from_scratch = body.from_scratch or (job.state == "succeeded" and not body.apply_decisions)
     if from_scratch:
         workspace.clear()
         for name in OUTPUT_FILES:

@@ -593,6 +593,24 @@ def test_annotator_decisions_are_recorded(
     assert other.status_code == 404
 
 
+def test_re_solving_with_decisions_needs_a_succeeded_job_with_its_alignments(
+    client: TestClient, settings: Settings, tour: Path
+) -> None:
+    job_id = create(client, tour).json()["id"]
+    restart = f"/v1/jobs/{job_id}/restart"
+    body = {"apply_decisions": True}
+    client.post(f"/v1/jobs/{job_id}/cancel", headers=auth())
+    assert_error(client.post(restart, json=body, headers=auth()), 409, "wrong_state", "cancelled")
+    _write_results(settings, job_id)  # result files only, no stage outputs
+    assert_error(
+        client.post(restart, json=body, headers=auth()),
+        409,
+        "decisions_unavailable",
+        "from scratch",
+    )
+    assert client.get(f"/v1/jobs/{job_id}", headers=auth()).json()["state"] == "succeeded"
+
+
 def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> None:
     from api.retention import remove_expired
 

@@ -105,6 +105,37 @@ def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
     assert "panoplan_workers_alive 1" in metrics
 
 
+def test_annotator_decisions_re_solve_the_floorplan(stack: Service, synth_tour: Path) -> None:
+    job = submit(stack, synth_tour, {"seed": 1, "layouts": "gt"})
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    base = f"/v1/jobs/{job['id']}"
+    threshold = stack.client.get(f"{base}/report.json", headers=auth()).json()["threshold"]
+    alignments = stack.client.get(f"{base}/alignments.json", headers=auth()).json()
+    used = [a for a in alignments if a["accepted"] or a["score"] >= threshold]
+    assert any(a["accepted"] for a in used)
+    # An annotator rejects every alignment that could be an edge: a re-solve joins nothing.
+    for item in used:
+        answer = stack.client.patch(
+            f"{base}/alignments/{item['id']}", json={"decision": "reject"}, headers=auth()
+        )
+        assert answer.status_code == 200
+    conflicting = {"apply_decisions": True, "from_scratch": True}
+    answer = stack.client.post(f"{base}/restart", json=conflicting, headers=auth())
+    assert answer.status_code == 422 and "give one of the two" in answer.json()["error"]["message"]
+    answer = stack.client.post(f"{base}/restart", json={"apply_decisions": True}, headers=auth())
+    assert answer.status_code == 202, answer.text
+    done = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    assert done["state"] == "succeeded", done
+    for stage in ("layout", "bev", "hypotheses", "verify"):  # not run again
+        assert done["stages"][stage]["seconds"] == job["stages"][stage]["seconds"], stage
+    results = validate_results(stack.client, done, synth_tour)
+    assert results["report"]["posegraph"]["annotator_rejected"] == len(used)
+    assert set(results["report"]["components"]) == {1}
+    kept = {a["id"]: a for a in results["alignments"]}
+    assert all(kept[a["id"]]["decision"] == "reject" for a in used)
+    assert not any(kept[a["id"]]["accepted"] for a in used)
+
+
 def test_progress_is_reported_while_it_runs(stack: Service, big_tour: Path) -> None:
     job = submit(stack, big_tour, BIG_OPTIONS)
     progress, stages = [], set()
