@@ -11,6 +11,7 @@ is scored. Prints localization and floorplan IoU against the number of decisions
 
     python bench/annotator_loop.py bench/out/zind/gt+onnx bench/out/zind/horizon_net+onnx \\
         --tour ../shared/benchmark/zind_sample/000
+    python bench/annotator_loop.py bench/out/e2e_val20     # synthetic_end_to_end.py outputs
 
 Runs in a scratch copy; the outputs given are not changed.
 """
@@ -29,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from bench.posegraph_sweep import finished_runs  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
 from pipeline.run import RESOLVED_STAGES, Workspace, apply_decisions, run_stage  # noqa: E402
@@ -76,6 +78,7 @@ def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
                 {
                     "run": str(out),
                     "layouts": options.layouts,
+                    "decisions_asked": budget,
                     "decisions": int((decisions != 0).sum()),
                     "rejected": int((decisions == posegraph.REJECT).sum()),
                     "localized_pct": report.poses.localized_percent,
@@ -91,6 +94,19 @@ def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
     return rows
 
 
+def summary(rows: list[dict]) -> None:
+    """Means per layout source and number of decisions, where there are several runs."""
+    for layouts in dict.fromkeys(r["layouts"] for r in rows):
+        for budget in dict.fromkeys(r["decisions_asked"] for r in rows):
+            part = [r for r in rows if r["layouts"] == layouts and r["decisions_asked"] == budget]
+            if len(part) > 1:
+                print(
+                    f"{layouts}: up to {budget:4d} decisions ({len(part)} runs): localized "
+                    f"{np.mean([r['localized_pct'] for r in part]):5.1f} %  "
+                    f"IoU {np.mean([r['iou'] for r in part]):.3f}"
+                )
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -98,13 +114,20 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    for run in dict.fromkeys(r["run"] for r in rows):
-        part = [r for r in rows if r["run"] == run]
-        x = [r["decisions"] for r in part]
-        left.plot(x, [r["iou"] for r in part], marker="o", label=Path(run).name)
-        right.plot(x, [r["localized_pct"] for r in part], marker="o", label=Path(run).name)
-    left.set(xlabel="annotator decisions", ylabel="floorplan IoU", ylim=(0, 1))
-    right.set(xlabel="annotator decisions", ylabel="localized panos, %", ylim=(0, 105))
+    for layouts in dict.fromkeys(r["layouts"] for r in rows):
+        budgets = list(dict.fromkeys(r["decisions_asked"] for r in rows))
+        parts = [[r for r in rows if r["layouts"] == layouts and r["decisions_asked"] == b]
+                 for b in budgets]  # fmt: skip
+        label = f"{layouts} layouts ({len(parts[0])} runs, mean)"
+        left.plot(budgets, [np.mean([r["iou"] for r in p]) for p in parts], marker="o", label=label)
+        right.plot(
+            budgets,
+            [np.mean([r["localized_pct"] for r in p]) for p in parts],
+            marker="o",
+            label=label,
+        )
+    left.set(xlabel="annotator decisions (at most)", ylabel="floorplan IoU", ylim=(0, 1))
+    right.set(xlabel="annotator decisions (at most)", ylabel="localized panos, %", ylim=(0, 105))
     for axes in (left, right):
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)
@@ -115,12 +138,16 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, nargs="+", help="reconstruct output directories")
-    parser.add_argument("--tour", type=Path, required=True, help="the tour they were run on")
+    parser.add_argument("runs", type=Path, nargs="+", help="synthetic_end_to_end.py --out dirs")
+    parser.add_argument("--tour", type=Path, help="the runs are reconstruct outputs of this tour")
     parser.add_argument("--budgets", type=int, nargs="+", default=[0, 5, 10, 20, 40, 80])
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "annotator_loop")
     args = parser.parse_args()
-    rows = [row for run in args.runs for row in annotate(run, args.tour, sorted(args.budgets))]
+    outs = finished_runs(args.runs, args.tour)
+    if not outs:
+        parser.error(f"no out_* directories under {[str(r) for r in args.runs]}")
+    rows = [row for out, tour in outs for row in annotate(out, tour, sorted(args.budgets))]
+    summary(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "annotator_loop.json").write_text(json.dumps(rows, indent=1) + "\n")
     plot(rows, args.out / "annotator_loop.png")

@@ -80,6 +80,19 @@ def parse_clash(text: str) -> tuple[float, float] | None:
     return depth, share
 
 
+def finished_runs(runs: list[Path], tour: Path | None) -> list[tuple[Path, Path]]:
+    """(output directory, its tour) pairs: ``runs`` are reconstruct outputs of ``tour``, or
+    without it ``synthetic_end_to_end.py --out`` directories (``out_SEED_*`` beside
+    ``tour_SEED``)."""
+    if tour:
+        return [(out, tour) for out in runs]
+    return [
+        (out, root / f"tour_{out.name.split('_')[1]}")
+        for root in runs
+        for out in sorted(root.glob("out_*"))
+    ]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+", help="synthetic_end_to_end.py --out dirs")
@@ -88,14 +101,7 @@ def main() -> int:
     parser.add_argument("--clash", type=parse_clash, nargs="+", default=[None, (0.5, 0.3)])
     parser.add_argument("--json", type=Path, help="also write every row here")
     args = parser.parse_args()
-    if args.tour:
-        outs = [(out, args.tour) for out in args.runs]
-    else:
-        outs = [
-            (out, root / f"tour_{out.name.split('_')[1]}")
-            for root in args.runs
-            for out in sorted(root.glob("out_*"))
-        ]
+    outs = finished_runs(args.runs, args.tour)
     if not outs:
         parser.error(f"no out_* directories under {[str(r) for r in args.runs]}")
     rows = []
