@@ -46,9 +46,9 @@ SIGMA_ALONG_WALL_M = 0.05
 SIGMA_ACROSS_WALL_M = {0: 0.05, 180: 0.2}
 SIGMA_ROTATION_RAD = np.deg2rad(1.0)
 HUBER_K = 1.345
+RANGE_SCALE_M = 1.5  # about a camera height: depth error ~ 1 + (d / h)^2
 #: An annotator's word on a hypothesis (``decisions`` arrays; 0: none).
 ACCEPT, REJECT = 1, -1
-RANGE_SCALE_M = 1.5  # about a camera height: depth error ~ 1 + (d / h)^2
 
 
 @dataclass

@@ -213,16 +213,14 @@ def join_verify(workspace: Workspace, n_chunks: int, seconds: float | None = Non
     return StageResult("verify", seconds or joined.seconds, len(joined.scores))
 
 
-def apply_decisions(workspace: Workspace, decisions: np.ndarray) -> bool:
+def apply_decisions(workspace: Workspace, decisions: np.ndarray) -> None:
     """Keep an annotator's decisions (``posegraph.ACCEPT`` / ``REJECT`` / 0 per hypothesis)
-    for the pose graph; if they changed, its stage and those after it must run again.
-    Returns whether they changed."""
+    for the pose graph; if they changed, its stage and those after it must run again."""
     if workspace.done("decisions") and np.array_equal(workspace.load("decisions"), decisions):
-        return False
+        return
     workspace.save("decisions", decisions)
     for stage in RESOLVED_STAGES:
         workspace.path(stage).unlink(missing_ok=True)
-    return True
 
 
 def reconstruct(

@@ -10,7 +10,7 @@ import shutil
 import tempfile
 import uuid
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -40,6 +40,9 @@ from api.schemas import IncrementalCreate, RestartBody, job_view
 from pipeline.export import OUTPUT_FILES
 from pipeline.files import atomic_write_bytes
 from worker import flow
+
+if TYPE_CHECKING:  # imported where used, as before
+    from pipeline.run import Workspace
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
@@ -667,7 +670,7 @@ def cancel_job(
     return job_view(job, settings)
 
 
-def _apply_decisions(job: Job, out: Path, workspace: Any) -> None:
+def _apply_decisions(job: Job, out: Path, workspace: Workspace) -> None:
     """Hand the decisions recorded in the job's alignments.json to its pose graph."""
     from pipeline.data import TourError
     from pipeline.export import read_decisions
