@@ -41,7 +41,7 @@ from pipeline.export import OUTPUT_FILES
 from pipeline.files import atomic_write_bytes
 from worker import flow
 
-if TYPE_CHECKING:  # imported where used, as before
+if TYPE_CHECKING:  # for annotations only; the routes import it where they run
     from pipeline.run import Workspace
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
