@@ -10,7 +10,8 @@ compared (docs/verifier.md, "Pose graph: free-space clashes"):
     python bench/synthetic_end_to_end.py --split val --tours 20 --verifiers onnx --out bench/out/e2e_val20
     python bench/posegraph_sweep.py bench/out/e2e_val20 --thresholds 0.35 0.5 --clash off 0.5:0.3
 
-``--clash off`` is the pose graph without the test; ``DEPTH:SHARE`` sets
+``--perfect-precision`` scores the oracle's wrong hypotheses 0 first: what the verifier's
+recall alone would allow. ``--clash off`` is the pose graph without the test; ``DEPTH:SHARE`` sets
 ``RoomShapes.of(..., depth_m, share)``. With ``--tour`` the arguments are ``reconstruct``
 output directories of that one tour instead (e.g. ``bench/out/zind/gt+onnx`` with
 ``--tour ../shared/benchmark/zind_sample/000``: an ablation, not a place to choose settings).
@@ -34,13 +35,22 @@ import numpy as np  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
 from pipeline.run import Workspace, run_stage  # noqa: E402
+from pipeline.verify import hypothesis_labels  # noqa: E402
 
 #: What stitch and export read besides the pose graph.
 KEPT_STAGES = ("layout", "hypotheses", "verify", "options", "timings")
 
 
-def rerun(out: Path, tour_dir: Path, threshold: float, clash: tuple[float, float] | None) -> dict:
-    """Localization and IoU of ``out``'s run with another edge threshold and clash setting."""
+def rerun(
+    out: Path,
+    tour_dir: Path,
+    threshold: float,
+    clash: tuple[float, float] | None,
+    perfect_precision: bool = False,
+) -> dict:
+    """Localization and IoU of ``out``'s run with another edge threshold and clash setting;
+    with ``perfect_precision`` the oracle's wrong hypotheses score 0 (a diagnosis: what the
+    verifier's recall alone allows)."""
     source = Workspace(out)
     with tempfile.TemporaryDirectory() as scratch:
         workspace = Workspace(Path(scratch) / out.name)
@@ -50,6 +60,8 @@ def rerun(out: Path, tour_dir: Path, threshold: float, clash: tuple[float, float
         tour, hypotheses = workspace.load("layout"), workspace.load("hypotheses")
         scored = workspace.load("verify")
         scored.threshold = threshold
+        if perfect_precision:
+            scored.scores = np.where(hypothesis_labels(hypotheses, tour), scored.scores, 0.0)
         workspace.save("verify", scored)
         rooms = None
         if clash is not None:
@@ -100,6 +112,11 @@ def main() -> int:
     parser.add_argument("--thresholds", type=float, nargs="+", default=[0.35])
     parser.add_argument("--clash", type=parse_clash, nargs="+", default=[None, (0.5, 0.3)])
     parser.add_argument("--json", type=Path, help="also write every row here")
+    parser.add_argument(
+        "--perfect-precision",
+        action="store_true",
+        help="score the oracle's wrong hypotheses 0 (what the verifier's recall alone allows)",
+    )
     args = parser.parse_args()
     outs = finished_runs(args.runs, args.tour)
     if not outs:
@@ -108,7 +125,7 @@ def main() -> int:
     for threshold, clash in itertools.product(args.thresholds, args.clash):
         for out, tour_dir in outs:
             layouts = Workspace(out).load("options").layouts
-            row = rerun(out, tour_dir, threshold, clash)
+            row = rerun(out, tour_dir, threshold, clash, args.perfect_precision)
             rows.append({"run": str(out), "layouts": layouts, "threshold": threshold,
                          "clash": clash, **row})  # fmt: skip
         setting = [r for r in rows if r["threshold"] == threshold and r["clash"] == clash]
