@@ -1,10 +1,11 @@
 """How much annotation fixes a floorplan: an ideal annotator's decisions fed back to the pose graph.
 
 Takes finished ``reconstruct`` outputs of tours with ground truth and simulates an annotator
-who reviews alignments and gives the true verdict (SALVe's tolerances, ``verify.hypothesis_labels``):
-first the ones the pose graph used, the most doubtful (lightest) pair edge first (a wrong
-edge there moves rooms), then the rest by score. After every batch of reviews the decisions go back through
-``run.apply_decisions`` and the posegraph, stitch and export stages, as
+who gives the true verdict (SALVe's tolerances, ``verify.hypothesis_labels``) on alignments
+in the order the service offers them (``GET /alignments?order=review``,
+``export.review_order``): first those the pose graph used, most doubtful first, then the
+rest, best first. After every 10 decisions they go back through ``run.apply_decisions``
+and the posegraph, stitch and export stages, as
 ``panoplan reconstruct --resume --decisions`` and the service's re-solve do, and the result
 is scored. Prints localization and floorplan IoU against the number of decisions and writes
 ``annotator_loop.json`` and ``annotator_loop.png``.
@@ -33,22 +34,15 @@ import numpy as np  # noqa: E402
 from bench.posegraph_sweep import finished_runs  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
+from pipeline.export import alignment_id, review_order  # noqa: E402
 from pipeline.run import RESOLVED_STAGES, Workspace, apply_decisions, run_stage  # noqa: E402
 from pipeline.verify import hypothesis_labels  # noqa: E402
 
 
-def review_order(workspace: Workspace, decided: np.ndarray) -> list[int]:
-    """Undecided hypotheses in the order the annotator looks at them."""
-    poses = workspace.load("posegraph")
-    scores = workspace.load("verify").scores
-    used = [
-        int(k)
-        for edge in sorted(poses.edges, key=lambda e: e.weight)
-        for k in edge.hypotheses
-        if not decided[k]
-    ]
-    rest = [int(k) for k in np.argsort(-scores, kind="stable") if not decided[k] and k not in used]
-    return used + rest
+def to_review(out: Path, index_of: dict[str, int], decided: np.ndarray) -> list[int]:
+    """Undecided hypotheses in ``export.review_order`` of the run's alignments.json."""
+    alignments = json.loads((out / "alignments.json").read_text())
+    return [k for a in review_order(alignments) if not decided[k := index_of[a["id"]]]]
 
 
 def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
@@ -59,12 +53,13 @@ def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
         workspace = Workspace(copy)
         options = workspace.load("options")
         labels = hypothesis_labels(workspace.load("hypotheses"), workspace.load("layout"))
+        index_of = {alignment_id(k): k for k in range(len(labels))}
         if labels is None:
             raise SystemExit(f"{tour_dir}: no ground-truth poses to answer as an annotator")
         decisions = np.zeros(len(labels), dtype=np.int8)
         for budget in budgets:
             while (decisions != 0).sum() < budget:
-                order = review_order(workspace, decisions != 0)
+                order = to_review(copy, index_of, decisions != 0)
                 if not order:
                     break
                 # a batch: what the annotator reviews before the floorplan is re-solved

@@ -200,6 +200,17 @@ def alignments_json(
     ]
 
 
+def review_order(alignments: list[dict]) -> list[dict]:
+    """Alignments in the order an annotator should review them: first those the pose graph
+    used, most doubtful (lowest score) first, since a wrong one there misplaces rooms; then
+    the rest, best first, since a right one there can join what is missing."""
+    used = [a for a in alignments if a.get("accepted")]
+    rest = [a for a in alignments if not a.get("accepted")]
+    return sorted(used, key=lambda a: a.get("score", 0.0)) + sorted(
+        rest, key=lambda a: -a.get("score", 0.0)
+    )
+
+
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
     """The annotators' decisions recorded in an ``alignments.json`` of this run's hypotheses,
     as ``ACCEPT`` / ``REJECT`` / 0 per hypothesis. Each item is checked against the hypothesis

@@ -20,6 +20,7 @@ from api.db import Job
 from api.deps import JobDep, SettingsDep
 from api.errors import ApiError
 from pipeline.bev import hypothesis_preview
+from pipeline.export import review_order
 from pipeline.files import atomic_write_json
 from worker import flow
 
@@ -97,10 +98,24 @@ def list_alignments(
     accepted: Annotated[
         bool | None, Query(description="Only (not) used by the pose graph.")
     ] = None,
+    decided: Annotated[
+        bool | None, Query(description="Only alignments with (without) an annotator's decision.")
+    ] = None,
+    order: Annotated[
+        Literal["score", "review"],
+        Query(
+            description="score: best first. review: what to review first (those the pose graph "
+            "used, most doubtful first, then the rest, best first)."
+        ),
+    ] = "score",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
 ) -> dict[str, Any]:
     items = load_alignments(result_path(job, settings, "alignments.json"))
+    if order == "review":
+        items = review_order(items)
+    if decided is not None:
+        items = [a for a in items if (a.get("decision") is not None) == decided]
     if pano is not None:
         items = [a for a in items if pano in (a.get("pano_a"), a.get("pano_b"))]
     if min_score is not None:

@@ -591,6 +591,10 @@ def test_annotator_decisions_are_recorded(
     )
     other = client.patch(f"{base}/h3", json={"decision": "accept"}, headers=auth(KEY_B))
     assert other.status_code == 404
+    # What to review next: used alignments, most doubtful first, then the rest, best first.
+    page = client.get(f"{base}?order=review&decided=false&limit=7", headers=auth()).json()
+    assert [a["id"] for a in page["items"]] == ["h3", "h2", "h1", "h0", "h5", "h6", "h7"]
+    assert page["total"] == 19  # only h4 is decided now (h3 was set back to null)
 
 
 def test_re_solving_with_decisions_needs_a_succeeded_job_with_its_alignments(
