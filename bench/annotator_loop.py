@@ -113,7 +113,9 @@ def plot(rows: list[dict], path: Path) -> None:
         budgets = list(dict.fromkeys(r["decisions_asked"] for r in rows))
         parts = [[r for r in rows if r["layouts"] == layouts and r["decisions_asked"] == b]
                  for b in budgets]  # fmt: skip
-        label = f"{layouts} layouts ({len(parts[0])} runs, mean)"
+        label = f"{layouts} layouts" + (
+            f" (mean of {len(parts[0])} runs)" if len(parts[0]) > 1 else ""
+        )
         left.plot(budgets, [np.mean([r["iou"] for r in p]) for p in parts], marker="o", label=label)
         right.plot(
             budgets,
