@@ -53,9 +53,9 @@ def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
         workspace = Workspace(copy)
         options = workspace.load("options")
         labels = hypothesis_labels(workspace.load("hypotheses"), workspace.load("layout"))
-        index_of = {alignment_id(k): k for k in range(len(labels))}
         if labels is None:
             raise SystemExit(f"{tour_dir}: no ground-truth poses to answer as an annotator")
+        index_of = {alignment_id(k): k for k in range(len(labels))}
         decisions = np.zeros(len(labels), dtype=np.int8)
         for budget in budgets:
             while (decisions != 0).sum() < budget:
@@ -89,16 +89,26 @@ def annotate(out: Path, tour_dir: Path, budgets: list[int]) -> list[dict]:
     return rows
 
 
-def summary(rows: list[dict]) -> None:
-    """Means per layout source and number of decisions, where there are several runs."""
+def means(rows: list[dict]) -> dict[str, list[tuple[int, int, float, float]]]:
+    """Per layout source: (decisions asked, runs, mean localized %, mean IoU) per budget."""
+    out: dict[str, list[tuple[int, int, float, float]]] = {}
     for layouts in dict.fromkeys(r["layouts"] for r in rows):
         for budget in dict.fromkeys(r["decisions_asked"] for r in rows):
             part = [r for r in rows if r["layouts"] == layouts and r["decisions_asked"] == budget]
-            if len(part) > 1:
+            localized = float(np.mean([r["localized_pct"] for r in part]))
+            iou = float(np.mean([r["iou"] for r in part]))
+            out.setdefault(layouts, []).append((budget, len(part), localized, iou))
+    return out
+
+
+def summary(rows: list[dict]) -> None:
+    """The means, where there are several runs."""
+    for layouts, points in means(rows).items():
+        for budget, runs, localized, iou in points:
+            if runs > 1:
                 print(
-                    f"{layouts}: up to {budget:4d} decisions ({len(part)} runs): localized "
-                    f"{np.mean([r['localized_pct'] for r in part]):5.1f} %  "
-                    f"IoU {np.mean([r['iou'] for r in part]):.3f}"
+                    f"{layouts}: up to {budget:4d} decisions ({runs} runs): localized "
+                    f"{localized:5.1f} %  IoU {iou:.3f}"
                 )
 
 
@@ -109,20 +119,11 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    for layouts in dict.fromkeys(r["layouts"] for r in rows):
-        budgets = list(dict.fromkeys(r["decisions_asked"] for r in rows))
-        parts = [[r for r in rows if r["layouts"] == layouts and r["decisions_asked"] == b]
-                 for b in budgets]  # fmt: skip
-        label = f"{layouts} layouts" + (
-            f" (mean of {len(parts[0])} runs)" if len(parts[0]) > 1 else ""
-        )
-        left.plot(budgets, [np.mean([r["iou"] for r in p]) for p in parts], marker="o", label=label)
-        right.plot(
-            budgets,
-            [np.mean([r["localized_pct"] for r in p]) for p in parts],
-            marker="o",
-            label=label,
-        )
+    for layouts, points in means(rows).items():
+        budgets, runs, localized, iou = zip(*points, strict=True)
+        label = f"{layouts} layouts" + (f" (mean of {runs[0]} runs)" if runs[0] > 1 else "")
+        left.plot(budgets, iou, marker="o", label=label)
+        right.plot(budgets, localized, marker="o", label=label)
     left.set(xlabel="annotator decisions (at most)", ylabel="floorplan IoU", ylim=(0, 1))
     right.set(xlabel="annotator decisions (at most)", ylabel="localized panos, %", ylim=(0, 105))
     for axes in (left, right):

@@ -231,11 +231,16 @@ def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
         if item["decision"] not in DECISION_VALUES:
             raise TourError(f"{where}: decision {item['decision']!r}; give accept, reject or null")
         k = index_of.get(item.get("id"))
-        if k is None or (item.get("pano_a"), item.get("pano_b"), item.get("wdo_a"),
-                         item.get("wdo_b"), item.get("rotation_case")) != (
-            ids[hypotheses.pano_a[k]], ids[hypotheses.pano_b[k]], int(hypotheses.wdo_a[k]),
-            int(hypotheses.wdo_b[k]), int(hypotheses.rotation_case[k]),
-        ):  # fmt: skip
+        if k is None or any(
+            item.get(field) != value
+            for field, value in (
+                ("pano_a", ids[hypotheses.pano_a[k]]),
+                ("pano_b", ids[hypotheses.pano_b[k]]),
+                ("wdo_a", int(hypotheses.wdo_a[k])),
+                ("wdo_b", int(hypotheses.wdo_b[k])),
+                ("rotation_case", int(hypotheses.rotation_case[k])),
+            )
+        ):
             raise TourError(
                 f"{where}: id {item.get('id')!r} names no hypothesis of this run with those "
                 "panos and W/D/O; decisions apply only to the alignments of the same tour, "

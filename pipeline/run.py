@@ -25,8 +25,8 @@ from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
 
 STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
-#: What an annotator's decisions change.
-RESOLVED_STAGES = ("posegraph", "stitch", "export")
+#: What an annotator's decisions change: the pose graph and every stage after it.
+RESOLVED_STAGES = STAGES[STAGES.index("posegraph") :]
 
 #: progress(stage, fraction of that stage done in [0, 1])
 Progress = Callable[[str, float], None]
