@@ -16,6 +16,7 @@ A hypothesis's aligned pair is then a warp of pano b's BEV into pano a's frame
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -122,14 +123,32 @@ def render_tour_bevs(
     return bevs
 
 
+@functools.cache
+def _frame_from_pixel(size: int, resolution_m: float) -> np.ndarray:
+    # Cached: warps run thousands of times per tour on a few grid sizes.
+    matrix = np.linalg.inv(pixel_from_frame(size, resolution_m))
+    matrix.flags.writeable = False
+    return matrix
+
+
+@functools.cache
+def _pixel_from_frame(size: int, resolution_m: float) -> np.ndarray:
+    matrix = pixel_from_frame(size, resolution_m)
+    matrix.flags.writeable = False
+    return matrix
+
+
 def warp_matrix(
     aTb: np.ndarray, size_in: int, resolution_in: float, size_out: int, resolution_out: float
 ) -> np.ndarray:
     """2x3 affine from pano b's BEV pixels to pano a's BEV pixels (possibly resampled)."""
-    frame_T_pixel_b = np.linalg.inv(pixel_from_frame(size_in, resolution_in))
     c, s = np.cos(aTb[2]), np.sin(aTb[2])
     a_T_b = np.array([[c, -s, aTb[0]], [s, c, aTb[1]], [0, 0, 1]])
-    return (pixel_from_frame(size_out, resolution_out) @ a_T_b @ frame_T_pixel_b)[:2]
+    return (
+        _pixel_from_frame(size_out, resolution_out)
+        @ a_T_b
+        @ _frame_from_pixel(size_in, resolution_in)
+    )[:2]
 
 
 def warp_to(

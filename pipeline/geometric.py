@@ -113,16 +113,24 @@ def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray)
 
 
 def _wdo_agreement(
-    tour: Tour, a: str, b: str, aTb: np.ndarray, skip_a: int, skip_b: int
+    centres_a: np.ndarray,
+    kinds_a: np.ndarray,
+    centres_b: np.ndarray,
+    kinds_b: np.ndarray,
+    aTb: np.ndarray,
+    skip_a: int,
+    skip_b: int,
 ) -> tuple[int, int]:
-    wdos_a = [w for i, w in enumerate(tour.layouts[a].wdos) if i != skip_a]
-    wdos_b = [w for i, w in enumerate(tour.layouts[b].wdos) if i != skip_b]
-    if not wdos_a or not wdos_b:
+    """Other W/D/O of b (centres and kinds in b's frame) landing on one of a's of the same /
+    another type, the matched pair (``skip_a``, ``skip_b``) left out."""
+    keep_a = np.arange(len(kinds_a)) != skip_a
+    keep_b = np.arange(len(kinds_b)) != skip_b
+    if not keep_a.any() or not keep_b.any():
         return 0, 0
-    centres_a = np.array([w.centre for w in wdos_a])
-    centres_b = cv.transform_points(aTb, np.array([w.centre for w in wdos_b]))
+    centres_a, kinds_a = centres_a[keep_a], kinds_a[keep_a]
+    centres_b = cv.transform_points(aTb, centres_b[keep_b])
     close = np.linalg.norm(centres_a[:, None] - centres_b[None], axis=2) < WDO_MATCH_DISTANCE_M
-    same = np.array([[wa.kind == wb.kind for wb in wdos_b] for wa in wdos_a])
+    same = kinds_a[:, None] == kinds_b[keep_b][None]
     return int((close & same).any(axis=1).sum()), int((close & ~same).any(axis=1).sum())
 
 
@@ -208,6 +216,13 @@ def geometric_features(
     }
     samples = {pid: sample_contour(tour.layouts[pid].polygon, CONTOUR_SAMPLES)[0] for pid in ids}
     inner = {pid: shapes[pid].buffer(-PENETRATION_DEPTH_M) for pid in ids}
+    boundaries = {pid: shapes[pid].boundary for pid in ids}
+    for geometry in (*shapes.values(), *inner.values(), *boundaries.values()):
+        shapely.prepare(geometry)  # each is tested against thousands of hypotheses
+    wdo_centres = {
+        pid: np.array([w.centre for w in tour.layouts[pid].wdos]).reshape(-1, 2) for pid in ids
+    }
+    wdo_kinds = {pid: np.array([w.kind for w in tour.layouts[pid].wdos]) for pid in ids}
     small = {}
     for pid in ids:
         if pid in bevs:
@@ -253,15 +268,21 @@ def geometric_features(
         penetration_b = float(
             shapely.contains_xy(inner[a], contour_b[:, 0], contour_b[:, 1]).mean()
         )
-        camera_in_other = float(shape_a.contains(shapely.Point(aTb[0], aTb[1]))) + float(
-            shape_b.contains(shapely.Point(0.0, 0.0))
+        camera_in_other = float(shapely.contains_xy(shape_a, aTb[0], aTb[1])) + float(
+            shapely.contains_xy(shape_b, 0.0, 0.0)
         )
         wall_agreement = float(
-            (
-                shapely.distance(shape_a.boundary, shapely.points(contour_b)) < WALL_AGREEMENT_M
-            ).mean()
+            (shapely.distance(boundaries[a], shapely.points(contour_b)) < WALL_AGREEMENT_M).mean()
         )
-        matches, clashes = _wdo_agreement(tour, a, b, aTb, hypotheses.wdo_a[k], hypotheses.wdo_b[k])
+        matches, clashes = _wdo_agreement(
+            wdo_centres[a],
+            wdo_kinds[a],
+            wdo_centres[b],
+            wdo_kinds[b],
+            aTb,
+            hypotheses.wdo_a[k],
+            hypotheses.wdo_b[k],
+        )
         floor_ncc = ceiling_ncc = overlap = 0.0
         if a in small and b in small:
             floor_a, ceiling_a, mask_a = small[a]
