@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from pipeline.run import STAGES
 from tests.service.conftest import (
     BIG_OPTIONS,
     KEY_A,
@@ -387,8 +388,8 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         tmp_path / "svc",
         None,  # the embedded broker: this test needs no Redis
         database.url,
-        # The big tour's stages before verify take about a second each here; its
-        # verification, in one chunk, about 5 s: only verify runs past 3 s.
+        # The big tour's verification, in one chunk, takes about 5 s on a fast machine and
+        # its earlier stages about a second each; on a slow one bev may pass 3 s first.
         PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="3",
         PANOPLAN_STAGE_HARD_TIME_LIMIT_S="6",
         PANOPLAN_VISIBILITY_TIMEOUT_S="12",
@@ -401,9 +402,14 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         job = submit(service, big_tour, BIG_OPTIONS)
         done = service.wait_state(job["id"], ("succeeded", "failed"), 60)
         assert done["state"] == "failed", done
-        assert done["error"]["code"] == "stage_timeout" and done["error"]["stage"] == "verify"
+        assert done["error"]["code"] == "stage_timeout", done
+        stage = done["error"]["stage"]
+        assert stage in STAGES[: STAGES.index("verify") + 1], done
         assert "PANOPLAN_STAGE_SOFT_TIME_LIMIT_S" in done["error"]["message"]
-        assert not (service.data_dir / "jobs" / job["id"] / "out" / ".work" / "verify.pkl").exists()
+        # The stages before it kept their results; the one stopped left nothing half-written.
+        work = service.data_dir / "jobs" / job["id"] / "out" / ".work"
+        assert all((work / f"{before}.pkl").is_file() for before in STAGES[: STAGES.index(stage)])
+        assert not (work / f"{stage}.pkl").exists()
         # The worker is still there for the next job.
         quick = submit(service, synth_tour)
         assert service.wait_state(quick["id"], ("succeeded", "failed"), 60)["state"] == "succeeded"
