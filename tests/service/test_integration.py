@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.run import STAGES
+from pipeline.run import STAGES, Workspace
 from tests.service.conftest import (
     BIG_OPTIONS,
     KEY_A,
@@ -406,10 +406,16 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         stage = done["error"]["stage"]
         assert stage in STAGES[: STAGES.index("verify") + 1], done
         assert "PANOPLAN_STAGE_SOFT_TIME_LIMIT_S" in done["error"]["message"]
-        # The stages before it kept their results; the one stopped left nothing half-written.
-        work = service.data_dir / "jobs" / job["id"] / "out" / ".work"
-        assert all((work / f"{before}.pkl").is_file() for before in STAGES[: STAGES.index(stage)])
-        assert not (work / f"{stage}.pkl").exists()
+        # The stages before it kept their results, and nothing is half-written: no temporary
+        # file is left and every stage result there loads (the stopped stage's is there only
+        # when the limit struck just after its atomic save).
+        workspace = Workspace(service.data_dir / "jobs" / job["id"] / "out")
+        assert all(workspace.done(before) for before in STAGES[: STAGES.index(stage)])
+        assert not list(workspace.work_dir.glob(".*.tmp"))
+        for name in STAGES:
+            if workspace.done(name):
+                workspace.load(name)
+        assert not workspace.done("posegraph")
         # The worker is still there for the next job.
         quick = submit(service, synth_tour)
         assert service.wait_state(quick["id"], ("succeeded", "failed"), 60)["state"] == "succeeded"
