@@ -125,15 +125,9 @@ def render_tour_bevs(
 
 @functools.cache
 def _frame_from_pixel(size: int, resolution_m: float) -> np.ndarray:
-    # Cached: warps run thousands of times per tour on a few grid sizes.
+    # Cached: warps run thousands of times per tour on a few grid sizes, and the inverse
+    # was most of a warp matrix's cost.
     matrix = np.linalg.inv(pixel_from_frame(size, resolution_m))
-    matrix.flags.writeable = False
-    return matrix
-
-
-@functools.cache
-def _pixel_from_frame(size: int, resolution_m: float) -> np.ndarray:
-    matrix = pixel_from_frame(size, resolution_m)
     matrix.flags.writeable = False
     return matrix
 
@@ -145,7 +139,7 @@ def warp_matrix(
     c, s = np.cos(aTb[2]), np.sin(aTb[2])
     a_T_b = np.array([[c, -s, aTb[0]], [s, c, aTb[1]], [0, 0, 1]])
     return (
-        _pixel_from_frame(size_out, resolution_out)
+        pixel_from_frame(size_out, resolution_out)
         @ a_T_b
         @ _frame_from_pixel(size_in, resolution_in)
     )[:2]
