@@ -396,7 +396,9 @@ def synth_tour() -> Iterator[Path]:
 
 # A floor big enough that its real verification takes seconds (for the cancel, progress,
 # SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier.
-BIG_TOUR = {"seed": 7, "rooms": 20, "panos_per_room": "2-3", "size": "512x256"}
+# 28 rooms: 14,350 hypotheses, verified in about 4 s on a 2.6 GHz 2-core Xeon (20 rooms gave
+# 7,658 in 2 s once the geometry features were batched: too short for these tests).
+BIG_TOUR = {"seed": 7, "rooms": 28, "panos_per_room": "2-3", "size": "512x256"}
 BIG_OPTIONS = {"verifier": "geometric"}
 
 

@@ -388,10 +388,10 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         tmp_path / "svc",
         None,  # the embedded broker: this test needs no Redis
         database.url,
-        # The big tour's verification, in one chunk, takes about 5 s on a fast machine and
-        # its earlier stages about a second each; on a slow one bev may pass 3 s first.
-        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="3",
-        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="6",
+        # The big tour's verification, in one chunk, takes about 4 s on a fast machine and
+        # its earlier stages a second or two each; on a slow one bev may pass 2 s first.
+        PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="2",
+        PANOPLAN_STAGE_HARD_TIME_LIMIT_S="5",
         PANOPLAN_VISIBILITY_TIMEOUT_S="12",
         PANOPLAN_VERIFY_CHUNKS="1",
     )
