@@ -103,9 +103,9 @@ WEIGHTS = {
 
 
 def _ncc_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """:func:`normalized_cross_correlation`'s formula on each row of x and y (one image's
-    masked pixels a row). On C-ordered rows numpy sums each row pairwise, as a 1-D array, so
-    each value is bit for bit the one-image result (a strided row would be summed in order)."""
+    """Normalised cross-correlation of each row of x and y (one image's masked pixels a row);
+    0 where either row is flat. On C-ordered rows numpy sums each row pairwise, as it would a
+    1-D array, so a value does not depend on the other rows (a strided row is summed in order)."""
     x = x.astype(np.float64, order="C")
     y = y.astype(np.float64, order="C")
     # sum / count is what ndarray.mean computes, without its Python overhead.
@@ -115,13 +115,6 @@ def _ncc_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.divide(
         (x * y).sum(axis=1), denominator, out=np.zeros(len(x)), where=denominator > 1e-9
     )
-
-
-def normalized_cross_correlation(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
-    """NCC of two grey images over a mask; 0 when fewer than 200 pixels overlap."""
-    if np.count_nonzero(mask) < 200:
-        return 0.0
-    return float(_ncc_rows(a[mask][None], b[mask][None])[0])
 
 
 def _wdo_agreement(
