@@ -124,7 +124,8 @@ def render_tour_bevs(
 
 
 @functools.cache
-def _frame_from_pixel(size: int, resolution_m: float) -> np.ndarray:
+def frame_from_pixel(size: int, resolution_m: float) -> np.ndarray:
+    """The inverse of :func:`pixel_from_frame` (read-only)."""
     # Cached: warps run thousands of times per tour on a few grid sizes, and the inverse
     # was most of a warp matrix's cost.
     matrix = np.linalg.inv(pixel_from_frame(size, resolution_m))
@@ -141,7 +142,7 @@ def warp_matrix(
     return (
         pixel_from_frame(size_out, resolution_out)
         @ a_T_b
-        @ _frame_from_pixel(size_in, resolution_in)
+        @ frame_from_pixel(size_in, resolution_in)
     )[:2]
 
 

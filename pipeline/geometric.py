@@ -164,7 +164,8 @@ def _warp_matrices(poses: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.nd
     a_T_b[:, 0] = np.column_stack([cos, -sin, poses[:, 0]])
     a_T_b[:, 1] = np.column_stack([sin, cos, poses[:, 1]])
     a_T_b[:, 2, 2] = 1.0
-    return (pixel_from_frame @ a_T_b @ np.linalg.inv(pixel_from_frame))[:, :2]
+    frame_from_pixel = bev_lib.frame_from_pixel(SIZE, RESOLUTION_M)
+    return (pixel_from_frame @ a_T_b @ frame_from_pixel)[:, :2]
 
 
 def _warp(
@@ -260,7 +261,6 @@ class _PanoViews:
 
     grey: np.ndarray  # (2, SIZE, SIZE) uint8: floor, ceiling
     mask: np.ndarray  # (SIZE, SIZE) bool floor support
-    mask_u8: np.ndarray  # the same viewed as uint8 (0 / 1), for cv2
     box: tuple[slice, slice]  # the mask's bounding box: an overlap with it lies inside
     box_pixels: np.ndarray  # the box's pixels' flat indices in the image (_box_pixels)
     mask_pixels: int
@@ -280,7 +280,6 @@ def _pano_views(view: PanoBEV, lab: bool) -> _PanoViews:
     return _PanoViews(
         grey,
         mask,
-        mask.view(np.uint8),
         (slice(y, y + h), slice(x, x + w)),
         _box_pixels(slice(y, y + h), slice(x, x + w)),
         int(np.count_nonzero(mask)),
@@ -388,7 +387,9 @@ def _door_view(
     if wedge.mask.size == 0:
         return None, None
     # Only the wedge's bounding box matters: warp just that window.
-    warped_mask = _warp_window(view_other.mask_u8, wedge.window, matrix, cv2.INTER_NEAREST) > 0
+    warped_mask = (
+        _warp_window(view_other.mask.view(np.uint8), wedge.window, matrix, cv2.INTER_NEAREST) > 0
+    )
     region = wedge.mask & warped_mask
     ncc = None
     if np.count_nonzero(region) >= 200:  # a texture to correlate
@@ -413,7 +414,7 @@ def _overlap_features(
 ) -> tuple[float, float, float]:
     """floor_ncc, ceiling_ncc and bev_overlap of b's BEV warped into a's frame (``matrix``);
     ``warped`` is a (2, SIZE, SIZE) uint8 scratch array for b's grey views."""
-    warped_mask = _warp(view_b.mask_u8, matrix, cv2.INTER_NEAREST)
+    warped_mask = _warp(view_b.mask.view(np.uint8), matrix, cv2.INTER_NEAREST)
     # Only a's mask box can overlap: the pixels there, in the same (row-major) order.
     rows, cols = view_a.box
     both = np.flatnonzero(view_a.mask[rows, cols] & (warped_mask[rows, cols] > 0))
