@@ -50,12 +50,9 @@ def through_door_labels(labels: np.ndarray, wdo: WDO, camera_height_m: float) ->
     start, end = wdo.start, wdo.end
     first = np.arctan2(start[1], start[0])
     span = cv.wrap_angle(np.arctan2(end[1], end[0]) - first)
-    columns = np.unique(
-        np.floor(cv.azimuth_to_column(first + np.linspace(0.0, span, 4 * width)) * width).astype(
-            int
-        )
-        % width
-    )
+    # Every image column between the door's two ends (the shorter way round).
+    u = cv.azimuth_to_column(first + np.linspace(0.0, span, 4 * width))
+    columns = np.unique(np.floor(u * width).astype(int) % width)
     theta = cv.column_to_azimuth((columns + 0.5) / width)
     rays = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     along = end - start
