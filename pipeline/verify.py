@@ -371,14 +371,18 @@ class OnnxVerifier:
                 layouts=None if tour is None else tour.layouts,
                 door_resolution_m=self.card.door_resolution_m,
             )
-            feeds = {self.card.input_name: (inputs - self.card.mean) / self.card.std}
-            if geometry is not None:
-                feeds[self.card.geometry_name] = geometry[index]
-            logits = self.session.run(None, feeds)[0]
-            scores[index] = _softmax_match(logits)
+            scores[index] = self.score_inputs(inputs, None if geometry is None else geometry[index])
             if progress is not None:
                 progress(index[-1] / n)
         return scores
+
+    def score_inputs(self, views: np.ndarray, geometry: np.ndarray | None = None) -> np.ndarray:
+        """p(match) of prepared inputs: views (n, C, size, size) in [0, 1] as
+        ``verifier_inputs`` makes them, and the card's geometry features (n, F)."""
+        feeds = {self.card.input_name: (views - self.card.mean) / self.card.std}
+        if self.card.geometry_name is not None:
+            feeds[self.card.geometry_name] = geometry
+        return _softmax_match(self.session.run(None, feeds)[0])
 
 
 def _softmax_match(logits: np.ndarray) -> np.ndarray:

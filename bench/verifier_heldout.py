@@ -1,0 +1,101 @@
+"""The shipped (or any) ONNX verifier on the held-out synthetic tours, run by onnxruntime.
+
+    python bench/verifier_heldout.py [--config configs/verifier.json] [--model models/verifier.onnx]
+
+Reads the held-out split that ``python -m pipeline.training.dataset --config CONFIG`` cached
+(every hypothesis of the config's validation tours, at the real class balance), scores it
+with onnxruntime through ``OnnxVerifier`` (the file's sha256 and input spec checked against
+its card), and prints average precision, precision / recall / F1 at the card's threshold,
+the best recall at precision >= 0.90 anywhere on the curve, and the same by layout source
+and by W/D/O type and rotation case. It reproduces the card's validation figures from the
+model file itself, so a card and its model cannot drift apart unnoticed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pipeline.training.dataset import SOURCES, tour_seeds  # noqa: E402
+from pipeline.training.metrics import at_threshold, average_precision, pr_curve  # noqa: E402
+from pipeline.training.train import load_split  # noqa: E402
+from pipeline.verify import DEFAULT_MODEL, OnnxVerifier  # noqa: E402
+
+TARGET = 0.90
+
+
+def heldout_scores(verifier: OnnxVerifier, split: dict[str, np.ndarray], batch: int = 512):
+    """p(match) of every cached held-out sample (its uint8 views and geometry rows)."""
+    scores = np.zeros(len(split["y"]))
+    for start in range(0, len(scores), batch):
+        rows = slice(start, start + batch)
+        views = split["x"][rows].astype(np.float32) / 255.0
+        geometry = split["geometry"][rows] if "geometry" in split else None
+        scores[rows] = verifier.score_inputs(views, geometry)
+    return scores
+
+
+def recall_at_precision(y: np.ndarray, scores: np.ndarray, target: float) -> float:
+    precision, recall, _ = pr_curve(y, scores)
+    ok = precision >= target
+    return float(recall[ok].max()) if ok.any() else 0.0
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", type=Path, default=Path("configs/verifier.json"))
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    args = parser.parse_args(argv)
+    config = json.loads(args.config.read_text())
+    verifier = OnnxVerifier(args.model)
+    cached = config["input"].get("geometry", {}).get("features")
+    if cached is not None and list(cached) != list(verifier.card.geometry_features):
+        sys.exit(
+            f"{args.config}: its cached geometry features differ from {args.model}'s card; "
+            "give the config the model was trained with"
+        )
+    cache = Path(config["data"]["cache_dir"]) / "val"
+    files = [cache / f"tour_{seed}.npz" for seed in tour_seeds(config["data"])["val"]]
+    missing = [f.name for f in files if not f.is_file()]
+    if missing:
+        sys.exit(
+            f"{cache}: {len(missing)} held-out tours not cached ({missing[0]}, ...); run "
+            f"python -m pipeline.training.dataset --config {args.config}"
+        )
+    split = load_split(files)
+    scores = heldout_scores(verifier, split)
+    y = split["y"].astype(bool)
+    threshold = verifier.classification_threshold
+    print(f"{args.model}: {len(files)} held-out tours, {len(y)} hypotheses, {int(y.sum())} right")
+    print(f"{'subset':14s} {'hyp':>6s} {'right':>6s} {'AP':>6s} {'P':>6s} {'R':>6s} {'F1':>6s}"
+          f"  R at P>={TARGET:.2f}")  # fmt: skip
+    subsets = {"all": np.ones(len(y), bool)}
+    subsets.update({source: split["source"] == i for i, source in enumerate(SOURCES)})
+    for wdo_type in ("door", "window", "opening"):
+        for case in (0, 180):
+            subsets[f"{wdo_type}/{case}"] = (split["wdo_type"] == wdo_type) & (
+                split["rotation_case"] == case
+            )
+    for name, rows in subsets.items():
+        if not y[rows].any():
+            continue
+        at = at_threshold(y[rows], scores[rows], threshold)
+        print(
+            f"{name:14s} {int(rows.sum()):6d} {int(y[rows].sum()):6d} "
+            f"{average_precision(y[rows], scores[rows]):6.3f} {at['precision']:6.3f} "
+            f"{at['recall']:6.3f} {at['f1']:6.3f}  {recall_at_precision(y[rows], scores[rows], TARGET):.3f}"
+        )
+    print(f"(P, R and F1 at the card's threshold {threshold}; target P >= 0.90 and R >= 0.90)")
+
+
+if __name__ == "__main__":
+    main()
