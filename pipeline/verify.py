@@ -381,6 +381,11 @@ class OnnxVerifier:
         ``verifier_inputs`` makes them, and the card's geometry features (n, F)."""
         feeds = {self.card.input_name: (views - self.card.mean) / self.card.std}
         if self.card.geometry_name is not None:
+            if geometry is None or len(geometry) != len(views):
+                raise ValueError(
+                    f"the model takes {self.card.geometry_name} ({len(self.card.geometry_features)} "
+                    "features) for every view; give one row per view"
+                )
             feeds[self.card.geometry_name] = geometry
         return _softmax_match(self.session.run(None, feeds)[0])
 
