@@ -9,7 +9,10 @@ right door hypothesis across a wall (rotation case 180) measures, per camera, wh
 image shows through the matched door: the pixels whose floor point lies 0-3 m beyond the
 door (``door_view_mask``'s depth), by label. It prints the recall at the card's threshold
 by how much each camera sees of the other room's floor, and the label shares of found and
-missed hypotheses. The tours are the held-out ones of training: nothing here trains or
+missed hypotheses, and, per pair of rooms joined by a right cross-wall hypothesis (door or
+opening), whether at least one of them passes the card's and the pose graph's thresholds:
+a missed hypothesis costs a join only when every other one between the two rooms is
+missed too. The tours are the held-out ones of training: nothing here trains or
 chooses anything. Rendered tours are cached under ``--out``.
 """
 
@@ -72,7 +75,11 @@ def through_door_labels(labels: np.ndarray, wdo: WDO, camera_height_m: float) ->
     return {**shares, "pixels": int(seen.size)}
 
 
-def measure_tour(seed: int, config: dict, out: Path, verifier: OnnxVerifier) -> list[dict]:
+def measure_tour(
+    seed: int, config: dict, out: Path, verifier: OnnxVerifier
+) -> tuple[list[dict], list[dict]]:
+    """The tour's right door/180 hypotheses with what their cameras see through the door,
+    and per pair of rooms joined by a right cross-wall hypothesis, its best such score."""
     tour_dir = out / f"tour_{seed}"
     if not (tour_dir / "zind_data.json").is_file():
         options = synth_options(seed, config["data"])
@@ -81,18 +88,24 @@ def measure_tour(seed: int, config: dict, out: Path, verifier: OnnxVerifier) -> 
     tour = load_tour(tour_dir, layouts="gt")
     hypotheses = generate(tour.pano_ids, tour.layouts)
     right = hypothesis_labels(hypotheses, tour)
-    cross_doors = np.flatnonzero(
-        right & (hypotheses.rotation_case == 180) & (hypotheses.wdo_type == "door")
+    scores = verifier.score(hypotheses, tour, render_tour_bevs(tour))
+    # Room pairs: does any right hypothesis across their wall (door or opening) score well?
+    room = np.array([tour.ground_truth.room_of[pid] for pid in hypotheses.pano_ids])
+    cross = right & (hypotheses.rotation_case == 180)
+    first, second = room[hypotheses.pano_a], room[hypotheses.pano_b]
+    pair = np.where(
+        first < second, np.char.add(first, "|" + second), np.char.add(second, "|" + first)
     )
-    if not len(cross_doors):
-        return []
-    scores = verifier.score(hypotheses.subset(cross_doors), tour, render_tour_bevs(tour))
+    room_pairs = [
+        {"seed": seed, "rooms": str(key), "best_score": float(scores[cross & (pair == key)].max())}
+        for key in np.unique(pair[cross])
+    ]
     labels = {
         pid: cv2.imread(str(tour_dir / "labels" / f"{pid}.png"), cv2.IMREAD_GRAYSCALE)
         for pid in tour.pano_ids
     }
     rows = []
-    for k, score in zip(cross_doors, scores, strict=True):
+    for k in np.flatnonzero(cross & (hypotheses.wdo_type == "door")):
         sides = []
         for pano, wdo in (
             (hypotheses.pano_a[k], hypotheses.wdo_a[k]),
@@ -101,8 +114,8 @@ def measure_tour(seed: int, config: dict, out: Path, verifier: OnnxVerifier) -> 
             pid = hypotheses.pano_ids[pano]
             door = tour.layouts[pid].wdos[int(wdo)]
             sides.append(through_door_labels(labels[pid], door, tour.camera_height_m))
-        rows.append({"seed": seed, "score": float(score), "sides": sides})
-    return rows
+        rows.append({"seed": seed, "score": float(scores[k]), "sides": sides})
+    return rows, room_pairs
 
 
 def summarise(rows: list[dict], threshold: float) -> dict:
@@ -150,14 +163,27 @@ def main(argv: list[str] | None = None) -> None:
     config = json.loads(args.config.read_text())
     verifier = OnnxVerifier(args.model, threads=int(os.environ["OMP_NUM_THREADS"]))
     rows: list[dict] = []
+    room_pairs: list[dict] = []
     seeds = tour_seeds(config["data"])["val"][: args.tours]
     for i, seed in enumerate(seeds):
-        rows += measure_tour(seed, config, args.out, verifier)
+        tour_rows, tour_pairs = measure_tour(seed, config, args.out, verifier)
+        rows += tour_rows
+        room_pairs += tour_pairs
         print(f"tour {seed} ({i + 1}/{len(seeds)}): {len(rows)} right cross-wall doors", flush=True)
     summary = summarise(rows, verifier.classification_threshold)
+    best = np.array([p["best_score"] for p in room_pairs])
+    thresholds = {"card": verifier.classification_threshold, "edge": verifier.default_threshold}
+    summary["room_pairs"] = {
+        "pairs": len(best),
+        **{
+            f"found_at_{k} ({t})": round(float(np.mean(best >= t)), 3)
+            for k, t in thresholds.items()
+        },
+    }
     summary.update({"model": str(args.model), "tours": seeds})
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps({**summary, "rows": rows}, indent=1))
+    document = {**summary, "rows": rows, "room_pairs_rows": room_pairs}
+    (args.out / "summary.json").write_text(json.dumps(document, indent=1))
     print(
         f"\nright door/180 hypotheses, GT layouts, {len(seeds)} held-out tours: "
         f"{summary['hypotheses']}, recall {summary['recall']} at {summary['threshold']}"
@@ -168,6 +194,11 @@ def main(argv: list[str] | None = None) -> None:
     print("what the cameras see through the door (mean share over both cameras):")
     for name, row in summary["through_door_shares"].items():
         print(f"  {name:7s} " + ", ".join(f"{k} {v}" for k, v in row.items()))
+    print(
+        f"room pairs joined by a right cross-wall hypothesis (door or opening): "
+        f"{summary['room_pairs']['pairs']}; share with one found: "
+        + ", ".join(f"{k} {v}" for k, v in summary["room_pairs"].items() if k != "pairs")
+    )
 
 
 if __name__ == "__main__":
