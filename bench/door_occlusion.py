@@ -104,16 +104,21 @@ def measure_tour(
         pid: cv2.imread(str(tour_dir / "labels" / f"{pid}.png"), cv2.IMREAD_GRAYSCALE)
         for pid in tour.pano_ids
     }
+    seen: dict[tuple[str, int], dict] = {}  # per pano and door: many hypotheses share one
+
+    def through(pano: int, wdo: int) -> dict:
+        pid = hypotheses.pano_ids[pano]
+        if (pid, wdo) not in seen:
+            door = tour.layouts[pid].wdos[wdo]
+            seen[pid, wdo] = through_door_labels(labels[pid], door, tour.camera_height_m)
+        return seen[pid, wdo]
+
     rows = []
     for k in np.flatnonzero(cross & (hypotheses.wdo_type == "door")):
-        sides = []
-        for pano, wdo in (
-            (hypotheses.pano_a[k], hypotheses.wdo_a[k]),
-            (hypotheses.pano_b[k], hypotheses.wdo_b[k]),
-        ):
-            pid = hypotheses.pano_ids[pano]
-            door = tour.layouts[pid].wdos[int(wdo)]
-            sides.append(through_door_labels(labels[pid], door, tour.camera_height_m))
+        sides = [
+            through(int(hypotheses.pano_a[k]), int(hypotheses.wdo_a[k])),
+            through(int(hypotheses.pano_b[k]), int(hypotheses.wdo_b[k])),
+        ]
         rows.append({"seed": seed, "score": float(scores[k]), "sides": sides})
     return rows, room_pairs
 
