@@ -7,8 +7,10 @@ Reads the held-out split that ``python -m pipeline.training.dataset --config CON
 with onnxruntime through ``OnnxVerifier`` (the file's sha256 and input spec checked against
 its card), and prints average precision, precision / recall / F1 at the card's threshold,
 the best recall at precision >= 0.90 anywhere on the curve, and the same by layout source
-and by W/D/O type and rotation case. It reproduces the card's validation figures from the
-model file itself, so a card and its model cannot drift apart unnoticed.
+and by W/D/O type and rotation case, and (where the cache holds each sample's
+``tolerance_share``) the recall of right hypotheses by how far their pose is from the truth.
+It reproduces the card's validation figures from the model file itself, so a card and its
+model cannot drift apart unnoticed.
 """
 
 from __future__ import annotations
@@ -95,6 +97,29 @@ def main(argv: list[str] | None = None) -> None:
             f"{at['recall']:6.3f} {at['f1']:6.3f}  {recall_at_precision(y[rows], scores[rows], TARGET):.3f}"
         )
     print(f"(P, R and F1 at the card's threshold {threshold}; target P >= 0.90 and R >= 0.90)")
+    if "tolerance_share" in split:
+        print_recall_by_pose_error(split, scores, threshold)
+
+
+#: Bins of a right hypothesis's pose error, as a share of SALVe's tolerances.
+ERROR_BINS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def print_recall_by_pose_error(
+    split: dict[str, np.ndarray], scores: np.ndarray, threshold: float
+) -> None:
+    """Recall of the right hypotheses by how far their pose is from the truth: a right one
+    near the tolerance shows visibly misaligned views."""
+    right = split["y"].astype(bool)
+    share = split["tolerance_share"]
+    print("\nright hypotheses by pose error (share of the tolerances), recall at the threshold")
+    for i, source in enumerate(SOURCES):
+        cells = []
+        for low, high in zip(ERROR_BINS[:-1], ERROR_BINS[1:], strict=True):
+            rows = right & (split["source"] == i) & (share >= low) & (share < high)
+            recall = f"{np.mean(scores[rows] >= threshold):.3f}" if rows.any() else "  -  "
+            cells.append(f"{low:.2f}-{high:.2f}: {int(rows.sum()):4d} right, R {recall}")
+        print(f"{source:12s} " + " | ".join(cells))
 
 
 if __name__ == "__main__":

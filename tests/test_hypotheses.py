@@ -7,8 +7,8 @@ import pytest
 
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout
-from pipeline.hypotheses import dominant_axis, generate, pair_hypotheses
-from pipeline.oracle import oracle_labels
+from pipeline.hypotheses import Hypotheses, dominant_axis, generate, pair_hypotheses
+from pipeline.oracle import oracle_labels, tolerance_share
 from pipeline.tour import load_tour
 from pipeline.verify import OracleVerifier, hypothesis_labels, true_relative_poses
 from tests.scenes import two_room_scene, write_tour
@@ -89,6 +89,10 @@ def test_oracle_tolerances():
     estimated[3, 0] += 0.36 * 1.5  # 0.36 camera heights: too far
     labels = oracle_labels(estimated, true, ["door", "door", "opening", "window"], 1.5)
     assert labels.tolist() == [True, False, True, False]
+    # The same errors as shares of the tolerances: 8/7, 8/9 and 0.36/0.35 of them.
+    share = tolerance_share(estimated, true, ["door", "door", "opening", "window"], 1.5)
+    np.testing.assert_allclose(share, [0.0, 8 / 7, 8 / 9, 0.36 / 0.35])
+    assert ((share < 1) == labels).all()
 
 
 def test_dominant_axis_is_modulo_90_degrees():
@@ -97,3 +101,25 @@ def test_dominant_axis_is_modulo_90_degrees():
         rotation = cv.rotation_matrix(np.deg2rad(angle))
         axis = np.rad2deg(dominant_axis(square @ rotation.T))
         assert abs(((axis - angle) + 45) % 90 - 45) < 1e-6
+
+
+def test_training_perturbations_stay_inside_or_outside_the_tolerances():
+    from pipeline.training.dataset import _perturbed
+
+    n = 400
+    types = np.array(["door", "window", "opening", "door"] * (n // 4))
+    true = np.column_stack([np.linspace(-2, 2, n), np.linspace(1, 3, n), np.linspace(-3, 3, n)])
+    positives = Hypotheses(
+        ["a", "b"], *(np.zeros(n, int),) * 2, types, *(np.zeros(n, int),) * 2,
+        np.full(n, 180), true.copy(), np.zeros(n), np.ones(n),
+    )  # fmt: skip
+    rng = np.random.default_rng(0)
+    for jitter, near_miss in ((0.4, (1.3, 3.0)), (0.9, (1.1, 3.0))):
+        inside = _perturbed(positives, true, 1.5, rng, False, jitter, near_miss)
+        outside = _perturbed(positives, true, 1.5, rng, True, jitter, near_miss)
+        share_in = tolerance_share(inside.aTb, true, types, 1.5)
+        share_out = tolerance_share(outside.aTb, true, types, 1.5)
+        assert share_in.max() <= jitter and share_in.max() > 0.8 * jitter
+        assert share_out.min() >= near_miss[0] - 1e-9 and share_out.max() <= near_miss[1] + 1e-9
+        assert oracle_labels(inside.aTb, true, types, 1.5).all()
+        assert not oracle_labels(outside.aTb, true, types, 1.5).any()

@@ -40,7 +40,12 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import Hypotheses, generate
-from pipeline.oracle import ROTATION_TOLERANCE_DEG, TRANSLATION_TOLERANCE, oracle_labels
+from pipeline.oracle import (
+    ROTATION_TOLERANCE_DEG,
+    TRANSLATION_TOLERANCE,
+    oracle_labels,
+    tolerance_share,
+)
 from pipeline.tour import load_tour
 from pipeline.verify import geometry_inputs, true_relative_poses, verifier_inputs
 
@@ -91,8 +96,14 @@ def _perturbed(
     camera_height_m: float,
     rng: np.random.Generator,
     near_miss: bool,
+    jitter_share: float = 0.4,
+    near_miss_share: tuple[float, float] = (1.3, 3.0),
 ) -> Hypotheses:
-    """Copies of (positive) hypotheses moved inside (jitter) or just outside (near miss) tolerance."""
+    """Copies of (positive) hypotheses moved inside (jitter) or just outside (near miss) tolerance.
+
+    A jittered copy moves each of yaw, x and y by up to ``jitter_share`` of its tolerance; a
+    near miss takes the rotation or the translation ``near_miss_share`` times outside it.
+    """
     n = len(hypotheses)
     out = hypotheses.subset(np.arange(n))
     tolerance = np.deg2rad([ROTATION_TOLERANCE_DEG[str(t)] for t in hypotheses.wdo_type])
@@ -100,15 +111,17 @@ def _perturbed(
     if near_miss:
         # Either the rotation or the translation leaves the tolerance, by up to ~3x.
         rotate = rng.random(n) < 0.5
-        yaw = np.where(rotate, rng.choice([-1, 1], n) * tolerance * rng.uniform(1.3, 3.0, n), 0.0)
-        step = np.where(rotate, 0.0, limit * rng.uniform(1.3, 3.0, n))
+        yaw = np.where(
+            rotate, rng.choice([-1, 1], n) * tolerance * rng.uniform(*near_miss_share, n), 0.0
+        )
+        step = np.where(rotate, 0.0, limit * rng.uniform(*near_miss_share, n))
         angle = rng.uniform(-np.pi, np.pi, n)
         shift = np.column_stack([np.cos(angle), np.sin(angle)])
         # Make the L-infinity norm exactly ``step``.
         shift = shift / np.max(np.abs(shift), axis=1, keepdims=True) * step[:, None]
     else:
-        yaw = rng.uniform(-0.4, 0.4, n) * tolerance
-        shift = rng.uniform(-0.4, 0.4, (n, 2)) * limit
+        yaw = rng.uniform(-jitter_share, jitter_share, n) * tolerance
+        shift = rng.uniform(-jitter_share, jitter_share, (n, 2)) * limit
     out.aTb = aTb_true + np.column_stack([shift, yaw])
     out.aTb[:, 2] = cv.wrap_angle(out.aTb[:, 2])
     return out
@@ -153,8 +166,14 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
         generate_tour(tour_dir, synth_options(seed, data))
     rng = np.random.default_rng([seed, 91])
     rows: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("x", "geometry", "y", "source", "kind", "wdo_type", "rotation_case", "pair")
-    }
+        k: []
+        for k in (
+            "x", "geometry", "y", "tolerance_share", "source", "kind", "wdo_type",
+            "rotation_case", "pair",
+        )
+    }  # fmt: skip
+    jitter = float(data.get("jitter_share", 0.4))
+    near_miss_share = tuple(float(v) for v in data.get("near_miss_share", (1.3, 3.0)))
     for source_index, source in enumerate(SOURCES):
         tour = load_tour(tour_dir, layouts=source)
         hypotheses = generate(tour.pano_ids, tour.layouts)
@@ -163,26 +182,33 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
         labels = oracle_labels_of(hypotheses, tour)
         aTb_true = true_relative_poses(hypotheses, tour)
         height = tour.camera_height_m
-        parts: list[tuple[Hypotheses, np.ndarray, int]] = []
+        # Each part: hypotheses, labels, kind of sample, the true relative poses.
+        parts: list[tuple[Hypotheses, np.ndarray, int, np.ndarray]] = []
         if split == "train":
             keep = _select_training(
                 hypotheses, labels, aTb_true, height, int(data["negatives_per_positive"]), rng
             )
-            parts.append((hypotheses.subset(keep), labels[keep], NATURAL))
+            parts.append((hypotheses.subset(keep), labels[keep], NATURAL, aTb_true[keep]))
             positives = np.flatnonzero(labels)
             for _ in range(int(data["perturbed_per_positive"])):
                 for kind, near_miss in ((JITTERED, False), (NEAR_MISS, True)):
                     moved = _perturbed(
-                        hypotheses.subset(positives), aTb_true[positives], height, rng, near_miss
+                        hypotheses.subset(positives),
+                        aTb_true[positives],
+                        height,
+                        rng,
+                        near_miss,
+                        jitter,
+                        near_miss_share,
                     )
                     moved_labels = oracle_labels(
                         moved.aTb, aTb_true[positives], moved.wdo_type, height
                     )
-                    parts.append((moved, moved_labels, kind))
+                    parts.append((moved, moved_labels, kind, aTb_true[positives]))
         else:
-            parts.append((hypotheses, labels, NATURAL))
+            parts.append((hypotheses, labels, NATURAL, aTb_true))
         bevs = render_tour_bevs(tour)
-        for part, part_labels, kind in parts:
+        for part, part_labels, kind, part_true in parts:
             if not len(part):
                 continue
             x = verifier_inputs(part, bevs, int(spec["size"]), float(spec["resolution_m"]),
@@ -193,6 +219,9 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
                 names = tuple(spec["geometry"]["features"])
                 rows["geometry"].append(geometry_inputs(part, tour, bevs, names))
             rows["y"].append(part_labels.astype(bool))
+            rows["tolerance_share"].append(
+                tolerance_share(part.aTb, part_true, part.wdo_type, height).astype(np.float32)
+            )
             rows["source"].append(np.full(len(part), source_index, np.int8))
             rows["kind"].append(np.full(len(part), kind, np.int8))
             rows["wdo_type"].append(part.wdo_type.astype("<U7"))

@@ -68,7 +68,8 @@ def load_split(files: list[Path]) -> dict[str, np.ndarray]:
     for path, count in zip(files, counts, strict=True):
         with np.load(path) as data:
             x[offset : offset + count] = data["x"]
-            for key in ("y", "source", "kind", "wdo_type", "rotation_case", "geometry"):
+            keys = ("y", "tolerance_share", "source", "kind", "wdo_type", "rotation_case")
+            for key in (*keys, "geometry"):
                 if key in data.files:
                     parts.setdefault(key, []).append(data[key])
             parts.setdefault("tour", []).append(np.full(count, int(data["seed"])))
