@@ -5,12 +5,12 @@
 Reads the held-out split that ``python -m pipeline.training.dataset --config CONFIG`` cached
 (every hypothesis of the config's validation tours, at the real class balance), scores it
 with onnxruntime through ``OnnxVerifier`` (the file's sha256 and input spec checked against
-its card), and prints average precision, precision / recall / F1 at the card's threshold,
-the best recall at precision >= 0.90 anywhere on the curve, and the same by layout source
-and by W/D/O type and rotation case, and (where the cache holds each sample's
-``tolerance_share``) the recall of right hypotheses by how far their pose is from the truth.
-It reproduces the card's validation figures from the model file itself, so a card and its
-model cannot drift apart unnoticed.
+its card), and prints average precision, precision / recall / F1 at the card's threshold and
+the best recall anywhere on the curve at precision >= 0.90, overall, by layout source and by
+W/D/O type and rotation case; then the best recall at a few other precisions and, where the
+cache holds each sample's ``tolerance_share``, the recall of right hypotheses by how far
+their pose is from the truth. It reproduces the card's validation figures from the model
+file itself, so a card and its model cannot drift apart unnoticed.
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ from pipeline.training.train import load_split  # noqa: E402
 from pipeline.verify import DEFAULT_MODEL, OnnxVerifier  # noqa: E402
 
 TARGET = 0.90
+#: Precisions at which the best recall on the whole curve is printed.
+PRECISIONS = (0.95, 0.90, 0.85, 0.80, 0.70, 0.50)
 
 
 def heldout_scores(verifier: OnnxVerifier, split: dict[str, np.ndarray], batch: int = 512):
@@ -97,6 +99,10 @@ def main(argv: list[str] | None = None) -> None:
             f"{at['recall']:6.3f} {at['f1']:6.3f}  {recall_at_precision(y[rows], scores[rows], TARGET):.3f}"
         )
     print(f"(P, R and F1 at the card's threshold {threshold}; target P >= 0.90 and R >= 0.90)")
+    print(
+        "best recall anywhere on the curve at precision >= "
+        + ", ".join(f"{p:.2f}: {recall_at_precision(y, scores, p):.3f}" for p in PRECISIONS)
+    )
     if "tolerance_share" in split:
         print_recall_by_pose_error(split, scores, threshold)
 
