@@ -126,6 +126,11 @@ def print_recall_by_pose_error(
             recall = f"{np.mean(scores[rows] >= threshold):.3f}" if rows.any() else "  -  "
             cells.append(f"{low:.2f}-{high:.2f}: {int(rows.sum()):4d} right, R {recall}")
         print(f"{source:12s} " + " | ".join(cells))
+        false = ~right & (split["source"] == i) & (scores >= threshold)
+        print(
+            f"{'':12s} false positives at the threshold: {int(false.sum())}, of them "
+            f"{int((false & (share < 2.0)).sum())} within twice the tolerances"
+        )
 
 
 if __name__ == "__main__":
