@@ -57,6 +57,10 @@ def side_channels(channels: list[str]) -> dict[str, list[int]]:
     return out
 
 
+#: The per-sample rows of a cached tour, besides its inputs ``x`` (those it has).
+CACHED_ROWS = ("y", "tolerance_share", "source", "kind", "wdo_type", "rotation_case", "geometry")
+
+
 def load_split(files: list[Path]) -> dict[str, np.ndarray]:
     """Every cached sample of the given tours; the inputs go into one preallocated block."""
     files = [f for f in files if "x" in np.load(f).files]
@@ -68,8 +72,7 @@ def load_split(files: list[Path]) -> dict[str, np.ndarray]:
     for path, count in zip(files, counts, strict=True):
         with np.load(path) as data:
             x[offset : offset + count] = data["x"]
-            keys = ("y", "tolerance_share", "source", "kind", "wdo_type", "rotation_case")
-            for key in (*keys, "geometry"):
+            for key in CACHED_ROWS:
                 if key in data.files:
                     parts.setdefault(key, []).append(data[key])
             parts.setdefault("tour", []).append(np.full(count, int(data["seed"])))
