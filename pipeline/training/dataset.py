@@ -109,7 +109,7 @@ def _perturbed(
     tolerance = np.deg2rad([ROTATION_TOLERANCE_DEG[str(t)] for t in hypotheses.wdo_type])
     limit = TRANSLATION_TOLERANCE * camera_height_m
     if near_miss:
-        # Either the rotation or the translation leaves the tolerance, by up to ~3x.
+        # Either the rotation or the translation leaves the tolerance, near_miss_share times.
         rotate = rng.random(n) < 0.5
         yaw = np.where(
             rotate, rng.choice([-1, 1], n) * tolerance * rng.uniform(*near_miss_share, n), 0.0
