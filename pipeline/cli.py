@@ -10,8 +10,11 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from pipeline import __version__
+from pipeline.conventions import DEFAULT_CAMERA_HEIGHT_M
 from pipeline.data import TourError
+from pipeline.layout_model import LayoutModelError
 from pipeline.options import ReconstructOptions
+from pipeline.tour import LAYOUT_SOURCES
 
 
 class StageProgress:
@@ -85,6 +88,31 @@ def _reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _layout(args: argparse.Namespace) -> int:
+    from pipeline.files import atomic_write_bytes
+    from pipeline.layout_model import document_bytes, predict_layouts
+    from pipeline.tour import list_panos
+
+    panos = list_panos(args.tour_dir)
+    camera_height_m = args.camera_height_m or DEFAULT_CAMERA_HEIGHT_M
+    if not 0.3 <= camera_height_m <= 3.0:
+        raise TourError(f"camera_height_m: {camera_height_m} m is outside 0.3..3.0 m")
+    progress = StageProgress(enabled=not args.quiet)
+    try:
+        documents = predict_layouts(
+            panos, camera_height_m, args.model, lambda fraction: progress("layout", fraction)
+        )
+    finally:
+        progress.close()
+    for pano_id, document in documents.items():
+        atomic_write_bytes(args.out / f"{pano_id}.json", document_bytes(document))
+        predictions = document["predictions"]
+        if not predictions["room_found"]:
+            print(f"warning: {pano_id}: no room found ({predictions['problem']})", file=sys.stderr)
+    print(f"{len(documents)} layouts -> {args.out}")
+    return 0
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from pipeline.evaluate import evaluate_outputs, format_report
 
@@ -105,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument("--out", type=Path, required=True, help="output directory")
     rec.add_argument(
-        "--layouts", choices=["gt", "horizon_net"], default="gt", help=fields["layouts"].description
+        "--layouts", choices=LAYOUT_SOURCES, default="auto", help=fields["layouts"].description
     )
     rec.add_argument(
         "--zind-layout",
@@ -130,6 +158,22 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--quiet", action="store_true", help="no progress bars")
     rec.set_defaults(func=_reconstruct)
 
+    lay = commands.add_parser(
+        "layout", help="panoramas -> room layouts (HorizonNet format) by the layout model"
+    )
+    lay.add_argument("tour_dir", type=Path, help="tour directory with panos/*.jpg|png")
+    lay.add_argument(
+        "--out", type=Path, required=True, help="writes OUT/<pano stem>.json per panorama"
+    )
+    lay.add_argument(
+        "--camera-height-m",
+        type=float,
+        help=f"camera height in meters (sets the metric scale); default {DEFAULT_CAMERA_HEIGHT_M}",
+    )
+    lay.add_argument("--model", type=Path, help="layout model ONNX file (default: the shipped one)")
+    lay.add_argument("--quiet", action="store_true", help="no progress bars")
+    lay.set_defaults(func=_layout)
+
     ev = commands.add_parser("evaluate", help="score outputs against ZInD ground truth")
     ev.add_argument("out_dir", type=Path)
     ev.add_argument("--gt", required=True, type=Path, help="ZInD zind_data.json")
@@ -153,6 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     except TourError as error:
         print(f"panoplan {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except LayoutModelError as error:
+        # the installation's fault, not the tour's: its own exit code
+        print(f"panoplan {args.command}: installation error: {error}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -83,6 +83,8 @@ class Tour:
     layout_source: str
     ground_truth: GroundTruth | None = None
     warnings: list[str] = field(default_factory=list)
+    #: pano_id -> the layout model's HorizonNet-format document (layouts "model" only)
+    predicted_layouts: dict[str, dict] = field(default_factory=dict)
 
     @property
     def pano_ids(self) -> list[str]:

@@ -19,6 +19,7 @@ from pipeline import conventions as cv
 from pipeline.data import Tour, TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.hypotheses import Hypotheses
+from pipeline.layout_model import LAYOUTS_DIR, document_bytes
 from pipeline.options import ReconstructOptions
 from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult
 from pipeline.stitch import Floorplan
@@ -438,6 +439,13 @@ def build_report(
         "stages": dict(timings),
         "warnings": list(tour.warnings),
     }
+    if tour.predicted_layouts:
+        report["layout_files"] = f"{LAYOUTS_DIR}/<pano stem>.json"
+        report["panos_without_room"] = sorted(
+            pano_id
+            for pano_id, document in tour.predicted_layouts.items()
+            if not document["predictions"]["room_found"]
+        )
     if scored.labels is not None:
         report["oracle_right_hypotheses"] = int(scored.labels.sum())
     if len(hypotheses) == 0:
@@ -470,5 +478,7 @@ def write_outputs(
     if not ok:
         raise RuntimeError("PNG encoding of the floorplan failed")
     atomic_write_bytes(out_dir / "floorplan.png", png.tobytes())
+    for pano_id, document in tour.predicted_layouts.items():
+        atomic_write_bytes(out_dir / LAYOUTS_DIR / f"{pano_id}.json", document_bytes(document))
     atomic_write_json(out_dir / "report.json", report)
     return report

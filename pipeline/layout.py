@@ -117,26 +117,64 @@ def room_layout_from_zind(
 
 
 def room_layout_from_horizon_net(
-    path: Path, pano_id: str, camera_height_m: float, ceiling_height_m: float
+    path: Path,
+    pano_id: str,
+    camera_height_m: float,
+    ceiling_height_m: float,
+    warnings: list[str] | None = None,
 ) -> RoomLayout:
     try:
-        predictions = json.loads(path.read_text())["predictions"]
+        document = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise TourError(f"{path}: not valid JSON ({error})") from None
+    except UnicodeDecodeError:
+        raise TourError(f"{path}: not UTF-8 text; expected a HorizonNet JSON file") from None
+    return room_layout_from_horizon_net_document(
+        document, path, pano_id, camera_height_m, ceiling_height_m, warnings
+    )
+
+
+def room_layout_from_horizon_net_document(
+    document: dict,
+    path: Path,
+    pano_id: str,
+    camera_height_m: float,
+    ceiling_height_m: float,
+    warnings: list[str] | None = None,
+) -> RoomLayout:
+    """A HorizonNet-format prediction -> RoomLayout. ``path`` names the file in messages.
+
+    Fields the layout model adds are honoured when present: ``room_shape.ceiling_height_m``
+    (else ``ceiling_height_m`` is used) and ``room_found``: a pano in which no room was
+    found keeps its boundary but no windows, doors or openings, so it aligns with nothing
+    and stays in its own component, and ``warnings`` says so.
+    """
+    try:
+        predictions = document["predictions"]
         width = int(predictions["image_width"])
         height = int(predictions["image_height"])
-        raw = predictions["room_shape"]["raw_predictions"]
+        room_shape = predictions["room_shape"]
+        raw = room_shape["raw_predictions"]
         rows = np.asarray(raw["floor_boundary"], dtype=np.float64)
         uncertainty = np.asarray(raw["floor_boundary_uncertainty"], dtype=np.float64)
         features = predictions["wall_features"]
-    except json.JSONDecodeError as error:
-        raise TourError(f"{path}: not valid JSON ({error})") from None
+        if not isinstance(features, dict):
+            raise TypeError("wall_features")
     except (KeyError, TypeError, ValueError) as error:
         raise TourError(
             f"{path}: not in HorizonNet prediction format (missing or malformed {error}); "
             "expected predictions.room_shape.raw_predictions.floor_boundary etc."
         ) from None
+    if width <= 0 or height <= 0:
+        raise TourError(f"{path}: image_width and image_height must be positive")
     if rows.shape != (width,) or uncertainty.shape != (width,):
         raise TourError(
             f"{path}: floor_boundary and floor_boundary_uncertainty need {width} values (image_width)"
+        )
+    if not (np.all(np.isfinite(rows)) and np.all(np.isfinite(uncertainty))):
+        raise TourError(
+            f"{path}: floor_boundary and floor_boundary_uncertainty must be finite numbers "
+            "(found NaN or infinity)"
         )
     u = (np.arange(width) + 0.5) / width
     v = (rows + 0.5) / height
@@ -144,13 +182,27 @@ def room_layout_from_horizon_net(
     distance = np.hypot(polygon[:, 0], polygon[:, 1])
     confidence = boundary_confidence(distance, camera_height_m, uncertainty * np.pi / height)
 
+    room_found = predictions.get("room_found", True) is not False
+    if not room_found and warnings is not None:
+        problem = predictions.get("problem") or "no room found"
+        warnings.append(
+            f"{path}: pano {pano_id}: the layout model found no room ({problem}); "
+            "it is left in its own component"
+        )
     wdos = []
     for kind in cv.WDO_TYPES:
-        for extent in features.get(kind, []):
-            if len(extent) != 2:
+        extents = features.get(kind, []) if room_found else []
+        if not isinstance(extents, list):
+            raise TourError(f"{path}: wall_features.{kind} must be a list of [u_start, u_end]")
+        for extent in extents:
+            try:
+                u_ends = [float(x) for x in extent]
+            except (TypeError, ValueError):
+                u_ends = []
+            if len(u_ends) != 2 or not np.all(np.isfinite(u_ends)):
                 raise TourError(f"{path}: wall_features.{kind} entries must be [u_start, u_end]")
             ends = []
-            for u_end in extent:
+            for u_end in u_ends:
                 column = float(np.clip(u_end, 0.0, 1.0)) * width - 0.5
                 row = np.interp(column, np.arange(width), rows, period=width)
                 ends.append(
@@ -163,8 +215,11 @@ def room_layout_from_horizon_net(
             # Image order left to right: the camera is on the left of start -> end.
             wdos.append(WDO(kind, ends[0], ends[1]))
 
-    # The SALVe HorizonNet predicts ceiling corners mirrored from floor corners
-    # (no height information), so the ceiling height is the caller's.
+    # The SALVe HorizonNet predicts ceiling corners mirrored from floor corners (no height
+    # information), so the ceiling height is the caller's unless the file gives one.
+    ceiling = room_shape.get("ceiling_height_m")
+    if isinstance(ceiling, int | float) and np.isfinite(ceiling) and 0.5 < ceiling < 10.0:
+        ceiling_height_m = float(ceiling)
     return RoomLayout(
         pano_id, polygon, confidence, wdos, camera_height_m, ceiling_height_m, "horizon_net"
     )

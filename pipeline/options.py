@@ -12,9 +12,11 @@ class ReconstructOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    layouts: Literal["gt", "horizon_net"] = Field(
-        "gt",
-        description="Layout source: ZInD annotations (zind_data.json) or HorizonNet predictions (horizon_net/).",
+    layouts: Literal["auto", "gt", "horizon_net", "model"] = Field(
+        "auto",
+        description="Layout source: ZInD annotations (zind_data.json), HorizonNet-format "
+        "predictions (horizon_net/), the shipped layout model reading each panorama "
+        "(model), or auto: the tour's own layout files when it has them, else the model.",
     )
     zind_layout: Literal["layout_raw", "layout_visible", "layout_complete"] = Field(
         "layout_raw", description="Which ZInD layout to read with layouts=gt."

@@ -103,7 +103,11 @@ def _compute(
 
     if stage == "layout":
         return load_tour(
-            tour_dir, options.layouts, options.camera_height_m, zind_layout_key=options.zind_layout
+            tour_dir,
+            options.layouts,
+            options.camera_height_m,
+            zind_layout_key=options.zind_layout,
+            progress=report,
         )
     tour = workspace.load("layout")
     if stage == "bev":

@@ -1,14 +1,17 @@
 """Loading a tour directory: panoramas, their layouts and, when present, ZInD ground truth.
 
-A tour directory holds ``panos/*.jpg|png`` and either ZInD's ``zind_data.json``
-(``layouts="gt"``) or HorizonNet-format predictions ``horizon_net/<stem>.json``
-(``layouts="horizon_net"``). Every problem raises :class:`TourError` naming the
-file and what to fix.
+A tour directory holds ``panos/*.jpg|png`` and, optionally, its layouts: ZInD's
+``zind_data.json`` (``layouts="gt"``) or HorizonNet-format predictions
+``horizon_net/<stem>.json`` (``layouts="horizon_net"``). ``layouts="model"`` reads every
+room from its panorama with the shipped layout model; ``layouts="auto"`` (the default)
+takes the tour's own layout files when it has them and the model otherwise. Every
+problem with the tour raises :class:`TourError` naming the file and what to fix.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -16,11 +19,33 @@ import numpy as np
 
 from pipeline import conventions as cv
 from pipeline.data import GroundTruth, Pano, RoomLayout, Tour, TourError
-from pipeline.layout import room_layout_from_horizon_net, room_layout_from_zind
+from pipeline.layout import (
+    room_layout_from_horizon_net,
+    room_layout_from_horizon_net_document,
+    room_layout_from_zind,
+)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 MIN_IMAGE_SIZE = (512, 256)
 ZIND_LAYOUT_KEYS = ("layout_raw", "layout_visible", "layout_complete")
+LAYOUT_SOURCES = ("auto", "gt", "horizon_net", "model")
+HORIZON_NET_DIR = "horizon_net"
+
+
+def resolve_layout_source(tour_dir: Path, layouts: str, zind: dict | None) -> str:
+    """``auto`` -> the tour's own layouts (ZInD annotations, then HorizonNet files), else
+    the layout model; any other source is returned as it is."""
+    if layouts != "auto":
+        return layouts
+    if zind is not None and any(
+        isinstance(record, dict) and "layout_raw" in record
+        for _, _, record in _zind_panos(zind, tour_dir / "zind_data.json")
+    ):
+        return "gt"
+    hn_dir = tour_dir / HORIZON_NET_DIR
+    if hn_dir.is_dir() and any(hn_dir.glob("*.json")):
+        return "horizon_net"
+    return "model"
 
 
 def list_panos(tour_dir: Path) -> list[Pano]:
@@ -118,16 +143,19 @@ def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth
 
 def load_tour(
     tour_dir: Path | str,
-    layouts: str = "gt",
+    layouts: str = "auto",
     camera_height_m: float | None = None,
     zind_layout_key: str = "layout_raw",
+    layout_model: Path | str | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> Tour:
-    """Read and validate a tour directory."""
+    """Read and validate a tour directory; with ``layouts`` "model" (or "auto" on a tour
+    without layout files) the layout model reads each room from its panorama."""
     tour_dir = Path(tour_dir)
     if not tour_dir.is_dir():
         raise TourError(f"{tour_dir}: not a directory")
-    if layouts not in ("gt", "horizon_net"):
-        raise TourError(f"layouts: '{layouts}' is not one of gt, horizon_net")
+    if layouts not in LAYOUT_SOURCES:
+        raise TourError(f"layouts: '{layouts}' is not one of {', '.join(LAYOUT_SOURCES)}")
     if zind_layout_key not in ZIND_LAYOUT_KEYS:
         raise TourError(
             f"zind layout: '{zind_layout_key}' is not one of {', '.join(ZIND_LAYOUT_KEYS)}"
@@ -141,6 +169,7 @@ def load_tour(
     ground_truth = zind_ground_truth(zind, zind_path, pano_ids) if zind is not None else None
     if ground_truth is not None and not ground_truth.wTi:
         raise TourError(f"{zind_path}: names none of the panos in {tour_dir / 'panos'}")
+    layouts = resolve_layout_source(tour_dir, layouts, zind)
 
     if camera_height_m is not None:
         if not 0.3 <= camera_height_m <= 3.0:
@@ -154,7 +183,25 @@ def load_tour(
         height_source = "default"
 
     room_layouts: dict[str, RoomLayout] = {}
-    if layouts == "gt":
+    predicted: dict[str, dict] = {}
+    if layouts == "model":
+        from pipeline.layout_model import predict_layouts
+
+        if len(panos) < 2:
+            raise TourError(
+                f"{tour_dir / 'panos'}: only one panorama; a floorplan needs at least two"
+            )
+        predicted = predict_layouts(panos, camera_height_m, layout_model, progress)
+        for pano in panos:
+            room_layouts[pano.pano_id] = room_layout_from_horizon_net_document(
+                predicted[pano.pano_id],
+                Path("layouts") / f"{pano.pano_id}.json",
+                pano.pano_id,
+                camera_height_m,
+                cv.DEFAULT_CEILING_HEIGHT_M,
+                warnings,
+            )
+    elif layouts == "gt":
         if zind is None:
             raise TourError(f"{zind_path}: missing; --layouts gt needs ZInD's zind_data.json")
         for _, _, record in _zind_panos(zind, zind_path):
@@ -178,7 +225,7 @@ def load_tour(
                     f"{path}: names no pano in panos/ (expected panos/{path.stem}.jpg or .png)"
                 )
             room_layouts[path.stem] = room_layout_from_horizon_net(
-                path, path.stem, camera_height_m, cv.DEFAULT_CEILING_HEIGHT_M
+                path, path.stem, camera_height_m, cv.DEFAULT_CEILING_HEIGHT_M, warnings
             )
     missing = sorted(pano_ids - set(room_layouts))
     if missing:
@@ -201,4 +248,5 @@ def load_tour(
         layout_source=layouts,
         ground_truth=ground_truth,
         warnings=warnings,
+        predicted_layouts=predicted,
     )

@@ -304,13 +304,13 @@ def _check_tour(tour_dir: Path, options: dict) -> None:
     ]
     if not panos:
         raise ApiError(422, "no_panos", "the tour has no panoramas in panos/")
-    layouts = options.get("layouts", "gt")
+    layouts = options.get("layouts", "auto")
     if layouts == "gt" and not (tour_dir / uploads.ZIND_NAME).is_file():
         raise ApiError(
             422,
             "missing_layouts",
-            'layouts "gt" needs zind_data.json: send it as a `layouts` file, or set options '
-            '{"layouts": "horizon_net"} with one <pano stem>.json per pano',
+            'layouts "gt" needs zind_data.json: send it as a `layouts` file, or leave layouts '
+            'at "auto" (the layout model reads each room from its panorama)',
         )
     if layouts == "horizon_net":
         missing = [

@@ -22,6 +22,7 @@ from api.errors import ApiError
 from pipeline.bev import hypothesis_preview
 from pipeline.export import review_order
 from pipeline.files import atomic_write_json
+from pipeline.layout_model import LAYOUTS_DIR
 from worker import flow
 
 router = APIRouter(prefix="/v1/jobs", tags=["results"])
@@ -71,6 +72,31 @@ for _name in MEDIA_TYPES:
         summary=f"Download {_name}",
         response_class=FileResponse,
     )
+
+
+@router.get(
+    "/{job_id}/model_layouts",
+    summary="The layout model's room layouts of the job's panos (HorizonNet format)",
+)
+def list_model_layouts(job: JobDep, settings: SettingsDep) -> dict[str, Any]:
+    """The files ``panoplan layout`` writes, one per pano; empty when the tour brought its own
+    layouts. Each reads back with ``layouts: horizon_net``."""
+    folder = result_path(job, settings, "report.json").parent / LAYOUTS_DIR
+    names = sorted(p.name for p in folder.glob("*.json")) if folder.is_dir() else []
+    return {"items": [{"name": n, "url": f"/v1/jobs/{job.id}/model_layouts/{n}"} for n in names]}
+
+
+@router.get("/{job_id}/model_layouts/{filename}", summary="One pano's layout by the layout model")
+def get_model_layout(filename: str, job: JobDep, settings: SettingsDep) -> FileResponse:
+    folder = result_path(job, settings, "report.json").parent / LAYOUTS_DIR
+    path = folder / Path(filename).name
+    if Path(filename).name != filename or path.suffix != ".json" or not path.is_file():
+        raise ApiError(
+            404,
+            "not_found",
+            f"{filename}: no such model layout; GET /v1/jobs/{job.id}/model_layouts lists them",
+        )
+    return FileResponse(path, media_type="application/json")
 
 
 # Parsed alignments.json per (path, mtime): annotators page through it many times.

@@ -86,8 +86,8 @@ def test_options_come_from_the_pipeline_model(client: TestClient) -> None:
     assert set(options) == set(ReconstructOptions.model_fields)
     assert options["threshold"]["minimum"] == 0.0 and options["threshold"]["maximum"] == 1.0
     assert options["threshold"]["type"] == "number" and options["threshold"]["nullable"]
-    assert options["layouts"]["enum"] == ["gt", "horizon_net"]
-    assert options["layouts"]["default"] == "gt"
+    assert options["layouts"]["enum"] == ["auto", "gt", "horizon_net", "model"]
+    assert options["layouts"]["default"] == "auto"
     assert options["camera_height_m"]["flag"] == "--camera-height-m"
     assert all(o["help"] for o in options.values())
 
@@ -326,13 +326,6 @@ def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Pa
             "unsupported_media_type",
             "not JSON",
         ),
-        (
-            client_for(settings),
-            [("panos", ("a.jpg", small, "image/jpeg"))],
-            422,
-            "missing_layouts",
-            "zind_data.json",
-        ),
         (client_for(settings), [("panos", ("../a.jpg", small, "image/jpeg")), zind], 202, None, ""),
         (
             client_for(settings),
@@ -360,6 +353,14 @@ def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Pa
     assert leftovers(settings) == []
     answer = post(client_for(settings), tour_files(tour), {"layouts": "horizon_net"})
     assert_error(answer, 422, "missing_layouts", "pano_00.jpg")
+    photos = [("panos", ("a.jpg", small, "image/jpeg"))]
+    answer = post(client_for(settings), photos, {"layouts": "gt"})
+    assert_error(answer, 422, "missing_layouts", "zind_data.json")
+    assert leftovers(settings) == []
+    # photos alone, with the default layouts ("auto"): the layout model will read them
+    answer = post(client_for(settings), photos)
+    assert answer.status_code == 202, answer.text
+    client_for(settings).delete(f"/v1/jobs/{answer.json()['id']}", headers=auth())
     answer = client_for(settings).post(
         "/v1/jobs", content=b"x", headers={**auth(), "content-type": "text/plain"}
     )
@@ -372,7 +373,9 @@ def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Pa
 def test_incremental_upload(settings: Settings) -> None:
     client = client_for(settings, max_panos=3)
     answer = client.post(
-        "/v1/jobs", json={"upload": "incremental", "options": {"seed": 3}}, headers=auth()
+        "/v1/jobs",
+        json={"upload": "incremental", "options": {"seed": 3, "layouts": "gt"}},
+        headers=auth(),
     )
     assert answer.status_code == 201, answer.text
     job = answer.json()

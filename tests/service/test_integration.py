@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import hashlib
 import http.server
+import io
 import json
 import shutil
 import threading
 import time
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -422,3 +424,57 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
     finally:
         service.stop()
         database.drop()
+
+
+def _photos(tour: Path) -> list[tuple[str, tuple[str, bytes, str]]]:
+    return [
+        ("panos", (path.name, path.read_bytes(), "image/jpeg"))
+        for path in sorted((tour / "panos").iterdir())
+    ]
+
+
+def _check_model_layouts(service: Service, job: dict, tour: Path) -> None:
+    results = validate_results(service.client, job, tour)
+    assert results["report"]["layouts"] == "model"
+    listing = service.client.get(f"/v1/jobs/{job['id']}/model_layouts", headers=auth()).json()
+    stems = sorted(p.stem for p in (tour / "panos").iterdir())
+    assert [item["name"] for item in listing["items"]] == [f"{s}.json" for s in stems]
+    one = service.client.get(listing["items"][0]["url"], headers=auth())
+    assert one.status_code == 200
+    assert len(one.json()["predictions"]["room_shape"]["raw_predictions"]["floor_boundary"]) == 1024
+    missing = service.client.get(f"/v1/jobs/{job['id']}/model_layouts/nope.json", headers=auth())
+    assert missing.status_code == 404
+
+
+def test_photos_only_one_shot_and_zip_jobs_run_to_the_end(stack: Service, synth_tour: Path) -> None:
+    answer = stack.client.post(
+        "/v1/jobs", files=_photos(synth_tour), data={"options": "{}"}, headers=auth()
+    )
+    assert answer.status_code == 202, answer.text
+    job = stack.wait_state(answer.json()["id"], ("succeeded", "failed"), 120)
+    _check_model_layouts(stack, job, synth_tour)
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for path in sorted((synth_tour / "panos").iterdir()):
+            archive.write(path, f"photos/panos/{path.name}")
+    answer = stack.client.post(
+        "/v1/jobs", files={"tour": ("t.zip", buffer.getvalue(), "application/zip")}, headers=auth()
+    )
+    assert answer.status_code == 202, answer.text
+    job = stack.wait_state(answer.json()["id"], ("succeeded", "failed"), 120)
+    _check_model_layouts(stack, job, synth_tour)
+
+
+def test_photos_only_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
+    created = stack.client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth())
+    assert created.status_code == 201
+    base = f"/v1/jobs/{created.json()['id']}"
+    for path in sorted((synth_tour / "panos").iterdir()):
+        answer = stack.client.put(
+            f"{base}/panos/{path.name}", content=path.read_bytes(), headers=auth()
+        )
+        assert answer.status_code == 201, answer.text
+    assert stack.client.post(f"{base}/commit", headers=auth()).status_code == 202
+    job = stack.wait_state(created.json()["id"], ("succeeded", "failed"), 120)
+    _check_model_layouts(stack, job, synth_tour)

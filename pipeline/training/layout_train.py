@@ -1,0 +1,332 @@
+"""Train the layout model from a config, export it to ONNX, check the export, write its card.
+
+``python -m pipeline.training.layout_train --config configs/layout.json``
+
+1. Builds (or reuses) the cached synthetic data (:mod:`pipeline.training.layout_data`).
+2. Trains with a fixed seed: the sample order and the augmentation of step k depend only
+   on the seed and k, a checkpoint is written every ``checkpoint_every`` steps and at
+   every epoch's end, and a stopped run resumes from the last one.
+3. Scores every epoch on the held-out synthetic homes (2D IoU of the floor polygon, the
+   metric the benchmarks report) and keeps the best epoch's weights.
+4. Exports that epoch to ONNX, compares onnxruntime's outputs with PyTorch's on held-out
+   images, and writes ``models/layout.onnx`` and its card ``models/layout.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pipeline.files import atomic_write_json, file_sha256
+from pipeline.training import layout_data
+from pipeline.training.layout_model import OUTPUTS, build
+
+WDO_CLASS_WEIGHTS = (1.0, 2.0, 2.0, 2.0)  # none, door, window, opening
+
+
+def augment(
+    images: torch.Tensor, targets: dict[str, torch.Tensor], generator: torch.Generator
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Random yaw (a roll of columns), mirror, and camera-like photometric changes.
+
+    Rolling and mirroring move every per-column target with its column; a mirror keeps
+    rows. Photometric changes stand in for real cameras' exposure, white balance,
+    contrast, saturation, noise and blur, which the renderer covers only in part.
+    """
+    b, _, _, w = images.shape
+    shifts = torch.randint(0, w, (b,), generator=generator)
+    flips = torch.rand(b, generator=generator) < 0.5
+    out_images = torch.empty_like(images)
+    out_targets = {key: torch.empty_like(value) for key, value in targets.items()}
+    for k in range(b):
+        shift = int(shifts[k])
+        image = torch.roll(images[k], shift, dims=-1)
+        moved = {key: torch.roll(value[k], shift, dims=-1) for key, value in targets.items()}
+        if flips[k]:
+            image = torch.flip(image, dims=[-1])
+            moved = {key: torch.flip(value, dims=[-1]) for key, value in moved.items()}
+        out_images[k] = image
+        for key, value in moved.items():
+            out_targets[key][k] = value
+
+    def draw(*shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=generator)
+
+    x = out_images
+    gain = torch.exp(0.35 * torch.randn(b, 1, 1, 1, generator=generator))
+    balance = torch.exp(0.07 * torch.randn(b, 3, 1, 1, generator=generator))
+    x = (x * gain * balance).clamp(0, 1)
+    gamma = torch.exp(0.25 * torch.randn(b, 1, 1, 1, generator=generator))
+    x = x.clamp_min(1e-4) ** gamma
+    grey = x.mean(dim=1, keepdim=True)
+    saturation = 0.5 + 1.1 * draw(b, 1, 1, 1)
+    x = grey + (x - grey) * saturation
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    contrast = 0.7 + 0.8 * draw(b, 1, 1, 1)
+    x = mean + (x - mean) * contrast
+    blur = draw(b) < 0.3
+    if blur.any():
+        x[blur] = F.avg_pool2d(F.pad(x[blur], (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+    x = x + 0.03 * draw(b, 1, 1, 1) * torch.randn(x.shape, generator=generator)
+    return x.clamp(0, 1), out_targets
+
+
+def losses(out: torch.Tensor, targets: dict[str, torch.Tensor], height: int) -> dict:
+    floor, log_scale, ceiling = out[:, 0], out[:, 1], out[:, 2]
+    # Laplace negative log-likelihood in pixels: the scale is the model's own uncertainty
+    scale_px = torch.exp(log_scale) * height
+    floor_error = (floor - targets["floor_v"]).abs() * height
+    floor_nll = (floor_error / scale_px + torch.log(scale_px)).mean()
+    ceiling_l1 = ((ceiling - targets["ceiling_v"]).abs() * height).mean()
+    corner = F.binary_cross_entropy_with_logits(
+        out[:, 3], targets["corner"], pos_weight=torch.tensor(4.0)
+    )
+    wdo = F.cross_entropy(
+        out[:, 4:8], targets["wdo"].long(), weight=torch.tensor(WDO_CLASS_WEIGHTS)
+    )
+    total = floor_nll + 0.5 * ceiling_l1 + corner + wdo
+    return {
+        "total": total,
+        "floor_nll": floor_nll,
+        "floor_px": floor_error.mean(),
+        "ceiling_px": ceiling_l1,
+        "corner": corner,
+        "wdo": wdo,
+    }
+
+
+def to_tensors(split: dict[str, np.ndarray], index: np.ndarray) -> tuple[torch.Tensor, dict]:
+    images = torch.from_numpy(split["images"][index]).permute(0, 3, 1, 2).float() / 255.0
+    targets = {
+        key: torch.from_numpy(split[key][index].astype(np.float32))
+        for key in ("floor_v", "ceiling_v", "corner", "wdo")
+    }
+    return images, targets
+
+
+def predict(model: torch.nn.Module, images: np.ndarray, batch: int = 64) -> np.ndarray:
+    model.eval()
+    outs = []
+    with torch.no_grad():
+        for k in range(0, len(images), batch):
+            x = torch.from_numpy(images[k : k + batch]).permute(0, 3, 1, 2).float() / 255.0
+            outs.append(model(x).numpy())
+    return np.concatenate(outs)
+
+
+def evaluate(outputs: np.ndarray, split: dict[str, np.ndarray]) -> dict[str, float]:
+    """Held-out figures from network outputs: 2D IoU of the post-processed floor polygon
+    against the room polygon, floor boundary error, W/D/O column accuracy."""
+    from pipeline.layout_model import decode_columns
+    from pipeline.synth.metrics import polygon_iou
+
+    ious = []
+    offsets = np.concatenate([[0], np.cumsum(split["polygon_sizes"])])
+    for k in range(len(outputs)):
+        truth = split["polygon_points"][offsets[k] : offsets[k + 1]].astype(np.float64)
+        decoded = decode_columns(outputs[k], float(split["camera_height_m"][k]))
+        ious.append(polygon_iou(decoded.polygon, truth))
+    height_px = split["images"].shape[1]
+    floor_px = np.abs(outputs[:, 0] - split["floor_v"]).mean() * height_px
+    wdo_acc = (outputs[:, 4:8].argmax(axis=1) == split["wdo"]).mean()
+    return {
+        "iou_mean": float(np.mean(ious)),
+        "iou_median": float(np.median(ious)),
+        "floor_px": float(floor_px),
+        "wdo_column_accuracy": float(wdo_acc),
+    }
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def train(config: dict) -> tuple[torch.nn.Module, dict]:
+    data, settings = config["data"], config["train"]
+    torch.set_num_threads(int(settings.get("threads", 2)))
+    seed = int(config["seed"])
+    torch.manual_seed(seed)
+    layout_data.build(data)
+    train_split = layout_data.load(data, "train")
+    val_split = layout_data.load(data, "val")
+    n = len(train_split["images"])
+    height = int(data["input_size"][1])
+    print(f"[layout train] {n} training panos, {len(val_split['images'])} held-out", flush=True)
+
+    model = build(config["model"], height)
+    epochs, batch = int(settings["epochs"]), int(settings["batch_size"])
+    steps_per_epoch = n // batch
+    total_steps = epochs * steps_per_epoch
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=float(settings["lr"]), weight_decay=float(settings["weight_decay"])
+    )
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, max_lr=float(settings["lr"]), total_steps=total_steps, pct_start=0.1
+    )
+    run_dir = Path(settings["checkpoint_dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    last = run_dir / "last.pt"
+    step, history, best = 0, [], {"epoch": -1, "iou_mean": -1.0}
+    if last.is_file():
+        state = torch.load(last, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        step, history, best = state["step"], state["history"], state["best"]
+        print(f"[layout train] resumed at step {step}/{total_steps}", flush=True)
+
+    def checkpoint() -> None:
+        _save_checkpoint(
+            last,
+            {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "step": step,
+                "history": history,
+                "best": best,
+            },
+        )
+
+    start = time.perf_counter()
+    running: dict[str, float] = {}
+    while step < total_steps:
+        epoch, within = divmod(step, steps_per_epoch)
+        order = np.random.default_rng([seed, epoch]).permutation(n)
+        model.train()
+        index = np.sort(order[within * batch : (within + 1) * batch])
+        generator = torch.Generator().manual_seed(seed * 1000003 + step)
+        images, targets = augment(*to_tensors(train_split, index), generator)
+        parts = losses(model(images), targets, height)
+        optimizer.zero_grad()
+        parts["total"].backward()
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        for key, value in parts.items():
+            running[key] = running.get(key, 0.0) + float(value.detach())
+        if step % 20 == 0:
+            mean = {key: value / 20 for key, value in running.items()}
+            running = {}
+            rate = step / max(time.perf_counter() - start, 1e-9)
+            print(
+                f"[layout train] step {step}/{total_steps} epoch {epoch + 1} "
+                + " ".join(f"{key} {value:.3f}" for key, value in mean.items())
+                + f" ({rate:.2f} steps/s this session)",
+                flush=True,
+            )
+        if step % steps_per_epoch == 0:
+            figures = evaluate(predict(model, val_split["images"]), val_split)
+            figures["epoch"] = epoch + 1
+            history.append(figures)
+            print(f"[layout train] epoch {epoch + 1} held-out {figures}", flush=True)
+            if figures["iou_mean"] > best["iou_mean"]:
+                best = figures
+                _save_checkpoint(run_dir / "best.pt", {"model": model.state_dict(), **figures})
+            checkpoint()
+        elif step % int(settings["checkpoint_every"]) == 0:
+            checkpoint()
+    return best_checkpoint(config)
+
+
+def best_checkpoint(config: dict) -> tuple[torch.nn.Module, dict]:
+    """The run's best epoch (by held-out 2D IoU) and its history."""
+    run_dir = Path(config["train"]["checkpoint_dir"])
+    model = build(config["model"], int(config["data"]["input_size"][1]))
+    model.load_state_dict(torch.load(run_dir / "best.pt", weights_only=False)["model"])
+    model.eval()
+    last = torch.load(run_dir / "last.pt", weights_only=False)
+    return model, {"history": last["history"], "best": last["best"]}
+
+
+def export(model: torch.nn.Module, config: dict, summary: dict, out: Path) -> dict:
+    """ONNX export, checked against PyTorch on held-out images, and the model card."""
+    import onnxruntime as ort
+
+    data = config["data"]
+    width, height = data["input_size"]
+    val_split = layout_data.load(data, "val")
+    sample = torch.from_numpy(val_split["images"][:8]).permute(0, 3, 1, 2).float() / 255.0
+    tmp = out.with_suffix(".tmp.onnx")
+    torch.onnx.export(
+        model,
+        sample[:1],
+        str(tmp),
+        input_names=["image"],
+        output_names=["columns"],
+        dynamic_axes={"image": {0: "batch"}, "columns": {0: "batch"}},
+        opset_version=17,
+        dynamo=False,
+    )
+    session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        expected = model(sample).numpy()
+    got = session.run(None, {"image": sample.numpy()})[0]
+    max_diff = float(np.abs(expected - got).max())
+    if max_diff > 1e-3:
+        raise RuntimeError(f"ONNX export differs from PyTorch by {max_diff}")
+    os.replace(tmp, out)
+    card = {
+        "name": "panoplan layout model",
+        "file": out.name,
+        "sha256": file_sha256(out),
+        "size_bytes": out.stat().st_size,
+        "input": {
+            "name": "image",
+            "layout": "NCHW",
+            "width": int(width),
+            "height": int(height),
+            "channels": "RGB",
+            "range": [0.0, 1.0],
+            "resize": "cv2.INTER_AREA from the equirectangular panorama",
+        },
+        "output": {"name": "columns", "channels": list(OUTPUTS)},
+        "training": {
+            "data": "panoplan synth homes only (no ZInD or other dataset); recipe below",
+            "data_recipe": data,
+            "model": config["model"],
+            "train": config["train"],
+            "seed": config["seed"],
+        },
+        "onnx_max_abs_diff_vs_pytorch": max_diff,
+        "heldout_synthetic": summary["best"],
+        "history": summary["history"],
+    }
+    return card
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description="Train and export the layout model.")
+    parser.add_argument("--config", type=Path, default=Path("configs/layout.json"))
+    parser.add_argument("--model", type=Path, default=Path("models/layout.onnx"))
+    parser.add_argument(
+        "--export-only", action="store_true", help="export the run's best checkpoint as it is"
+    )
+    args = parser.parse_args()
+    config = json.loads(args.config.read_text())
+    if args.export_only:
+        model, summary = best_checkpoint(config)
+    else:
+        model, summary = train(config)
+    args.model.parent.mkdir(parents=True, exist_ok=True)
+    card = export(model, config, summary, args.model)
+    card_path = args.model.with_suffix(".json")
+    if card_path.is_file():  # keep figures other tools added (benchmark results)
+        previous = json.loads(card_path.read_text())
+        card = {**{k: v for k, v in previous.items() if k.startswith("benchmark")}, **card}
+    atomic_write_json(card_path, card)
+    print(f"[layout train] wrote {args.model} and {card_path}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
