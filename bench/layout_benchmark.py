@@ -31,16 +31,18 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline import conventions as cv  # noqa: E402
+from pipeline.files import atomic_write_json  # noqa: E402
 from pipeline.layout import room_layout_from_horizon_net_document  # noqa: E402
 from pipeline.layout_model import (  # noqa: E402
     DEFAULT_MODEL,
+    TEST_VIEWS,
     LayoutModel,
     _wdo_extents,
     decode_columns,
     horizon_net_document,
     predict_layouts,
 )
-from pipeline.synth import metrics  # noqa: E402
+from pipeline.synth import metrics, project  # noqa: E402
 from pipeline.tour import list_panos, load_tour  # noqa: E402
 from pipeline.training import layout_data  # noqa: E402
 
@@ -106,49 +108,74 @@ def real_tour(benchmark: Path, model_path: Path, sheet: Path | None) -> dict | N
     return out
 
 
-def contact_sheet(panos, documents: dict, gt, path: Path, count: int = 8) -> None:
-    """Real panoramas with the model's floor boundary (green), its W/D/O (door blue, window
-    yellow, opening magenta) and ZInD's layout_raw boundary (red)."""
-    from pipeline.synth import project
+WDO_COLOURS = {"door": (255, 80, 0), "window": (0, 220, 255), "opening": (255, 0, 255)}
 
-    colours = {"door": (255, 80, 0), "window": (0, 220, 255), "opening": (255, 0, 255)}
-    tiles = []
-    for pano in panos[:count]:
-        image = cv2.resize(cv2.imread(str(pano.image_path)), (1024, 512))
-        predictions = documents[pano.pano_id]["predictions"]
-        rows = np.asarray(predictions["room_shape"]["raw_predictions"]["floor_boundary"])
-        truth = project.boundary_rows(
-            gt.layouts[pano.pano_id].polygon, gt.camera_height_m, 1024, 512
-        )
-        for values, colour in ((truth, (0, 0, 255)), (rows, (0, 255, 0))):
-            points = np.stack([np.arange(1024), np.clip(values, 0, 511)], axis=1).astype(np.int32)
-            cv2.polylines(image, [points], False, colour, 2)
-        for kind, extents in predictions["wall_features"].items():
-            for u0, u1 in extents:
-                c0, c1 = int(u0 * 1024), int(u1 * 1024)
-                spans = [(c0, c1)] if c1 >= c0 else [(c0, 1023), (0, c1)]
-                for a, b in spans:
-                    cv2.rectangle(image, (a, 490), (b, 505), colours[kind], -1)
-        cv2.putText(image, pano.pano_id, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
-        tiles.append(cv2.resize(image, (768, 384)))
+
+def draw_prediction(
+    image: np.ndarray, document: dict, truth_rows: np.ndarray, title: str
+) -> np.ndarray:
+    """A pano (BGR, any 2:1 size) at 1024x512 with the model's floor boundary (green), its
+    W/D/O (door blue, window yellow, opening magenta) and the true boundary (red)."""
+    image = cv2.resize(image, (1024, 512), interpolation=cv2.INTER_AREA)
+    predictions = document["predictions"]
+    rows = np.asarray(predictions["room_shape"]["raw_predictions"]["floor_boundary"])
+    for values, colour in ((truth_rows, (0, 0, 255)), (rows, (0, 255, 0))):
+        points = np.stack([np.arange(1024), np.clip(values, 0, 511)], axis=1).astype(np.int32)
+        cv2.polylines(image, [points], False, colour, 2)
+    for kind, extents in predictions["wall_features"].items():
+        for u0, u1 in extents:
+            c0, c1 = int(u0 * 1024), int(u1 * 1024)
+            spans = [(c0, c1)] if c1 >= c0 else [(c0, 1023), (0, c1)]
+            for a, b in spans:
+                cv2.rectangle(image, (a, 490), (b, 505), WDO_COLOURS[kind], -1)
+    cv2.putText(image, title, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+    return cv2.resize(image, (768, 384), interpolation=cv2.INTER_AREA)
+
+
+def write_sheet(tiles: list[np.ndarray], path: Path) -> None:
     rows_of_tiles = [np.hstack(tiles[k : k + 2]) for k in range(0, len(tiles) - 1, 2)]
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), np.vstack(rows_of_tiles))
     print(f"contact sheet -> {path}")
 
 
-def heldout(config: Path, model_path: Path) -> dict:
+def contact_sheet(panos, documents: dict, gt, path: Path, count: int = 8) -> None:
+    """Real panoramas with the model's layout and ZInD's layout_raw (kept out of git: ZInD's
+    license forbids committing its data)."""
+    tiles = []
+    for pano in panos[:count]:
+        polygon = gt.layouts[pano.pano_id].polygon
+        truth = project.boundary_rows(polygon, gt.camera_height_m, 1024, 512)
+        image = cv2.imread(str(pano.image_path))
+        tiles.append(draw_prediction(image, documents[pano.pano_id], truth, pano.pano_id))
+    write_sheet(tiles, path)
+
+
+def heldout(config: Path, model_path: Path, sheet: Path | None) -> dict:
     data = json.loads(config.read_text())["data"]
     layout_data.build(data, ("val",))
     split = layout_data.load(data, "val")
     model = LayoutModel.load(model_path)
+    single = heldout_views(model, split, ((False, 0),), "held-out synthetic, one view")
+    name = f"held-out synthetic, {len(TEST_VIEWS)} views"
+    out = heldout_views(model, split, TEST_VIEWS, name, sheet)
+    out["one_view"] = single
+    return out
+
+
+def heldout_views(
+    model: LayoutModel, split: dict, views: tuple, name: str, sheet: Path | None = None
+) -> dict:
+    """The layout model on the held-out homes, its outputs averaged over ``views``."""
+    tiles: list[np.ndarray] = []
     offsets = np.concatenate([[0], np.cumsum(split["polygon_sizes"])])
-    ious, raw_ious, score = [], [], metrics.WdoScore()
+    ious, raw_ious, score, found = [], [], metrics.WdoScore(), 0
     for k in range(len(split["images"])):
         rgb = split["images"][k].astype(np.float32) / 255.0
-        columns = model.run(np.ascontiguousarray(rgb.transpose(2, 0, 1))[None])[0]
+        columns = model.run(np.ascontiguousarray(rgb.transpose(2, 0, 1))[None], views)[0]
         height = float(split["camera_height_m"][k])
         decoded = decode_columns(columns, height, float(rgb.mean(axis=2).std()))
+        found += decoded.room_found
         document = horizon_net_document(decoded, height)
         predicted = room_layout_from_horizon_net_document(
             document, Path(str(k)), str(k), height, 2.5
@@ -160,12 +187,47 @@ def heldout(config: Path, model_path: Path) -> dict:
             kind: [tuple(e) for e in v] for kind, v in _wdo_extents(split["wdo"][k]).items()
         }
         score.add(metrics.layout_extents(predicted), truth_extents)
-    out = summary("held-out synthetic, layout model", ious, score)
+        if sheet is not None and k % 22 == 0 and len(tiles) < 8:
+            rows = project.boundary_rows(truth, height, 1024, 512)
+            title = f"held-out home {split['home_seed'][k]} IoU {ious[-1]:.2f}"
+            image = split["images"][k][..., ::-1].copy()
+            tiles.append(draw_prediction(image, document, rows, title))
+    out = summary(name, ious, score)
+    if sheet is not None:
+        write_sheet(tiles, sheet)
+    out["rooms_found"] = found
     out["iou_mean_network_boundary"] = round(float(np.mean(raw_ious)), 4)
     print(
-        f"held-out synthetic, network boundary without the wall fit: IoU mean {np.mean(raw_ious):.3f}"
+        f"{name}: rooms found {found}/{len(ious)} (each pano shows a room); network boundary "
+        f"without the wall fit: IoU mean {np.mean(raw_ious):.3f}"
     )
     return out
+
+
+def no_room_images(model_path: Path) -> dict:
+    """Images in which there is no room to find: each should be refused (room_found False)."""
+    model = LayoutModel.load(model_path)
+    rng = np.random.default_rng(7)
+    cases = {
+        "black": np.zeros((512, 1024, 3), np.uint8),
+        "white": np.full((512, 1024, 3), 255, np.uint8),
+        "grey": np.full((512, 1024, 3), 128, np.uint8),
+        "noise": rng.integers(0, 256, (512, 1024, 3), dtype=np.uint8),
+        "sky and lawn": np.concatenate(
+            [np.full((256, 1024, 3), (230, 180, 120), np.uint8),
+             np.full((256, 1024, 3), (40, 140, 60), np.uint8)]
+        ),
+    }  # fmt: skip
+    refused = {}
+    for name, image in cases.items():
+        prepared, spread = model.prepare(image)
+        decoded = decode_columns(model.run(prepared[None])[0], 1.45, spread)
+        refused[name] = not decoded.room_found
+    print(
+        f"no-room images refused: {sum(refused.values())}/{len(refused)} "
+        + " ".join(f"{k}={'refused' if v else 'ACCEPTED'}" for k, v in refused.items())
+    )
+    return refused
 
 
 def speed(model_path: Path, repeats: int = 20) -> dict:
@@ -195,19 +257,43 @@ def main() -> int:
         "--json", type=Path, default=ROOT / "bench" / "out" / "layout_benchmark.json"
     )
     parser.add_argument("--sheet", type=Path, default=ROOT / "bench" / "out" / "layout_sheet.png")
+    parser.add_argument(
+        "--heldout-sheet", type=Path, default=ROOT / "bench" / "out" / "layout_heldout_sheet.png"
+    )
     parser.add_argument("--skip-heldout", action="store_true")
+    parser.add_argument(
+        "--update-card",
+        action="store_true",
+        help="write the figures into the model's card (benchmark_tour, benchmark_heldout, "
+        "benchmark_speed)",
+    )
     args = parser.parse_args()
     cv2.setNumThreads(2)
-    results = {"speed": speed(args.model)}
+    results = {"speed": speed(args.model), "no_room_images": no_room_images(args.model)}
     results["benchmark_tour"] = real_tour(args.benchmark, args.model, args.sheet)
     if not args.skip_heldout:
-        results["heldout_synthetic"] = heldout(args.config, args.model)
+        results["heldout_synthetic"] = heldout(args.config, args.model, args.heldout_sheet)
     print(
         "targets: tour 2D IoU mean >= 0.75, median >= 0.85; F1 doors >= 0.60, windows >= 0.55, "
         "openings >= 0.40; held-out IoU mean >= 0.92; layout stage <= 16 s; <= 0.5 s per pano"
     )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=1) + "\n")
+    if args.update_card:
+        card_path = args.model.with_suffix(".json")
+        card = json.loads(card_path.read_text())
+        tour = results["benchmark_tour"]
+        if tour is not None:
+            card["benchmark_tour"] = {
+                "tour": "ZInD public sample tour 000 (32 real panoramas; measurement only)",
+                "against": "ZInD layout_raw",
+                **{k: v for k, v in tour.items() if k != "per_pano_iou"},
+            }
+        if "heldout_synthetic" in results:
+            card["benchmark_heldout"] = results["heldout_synthetic"]
+        card["benchmark_speed"] = results["speed"]
+        atomic_write_json(card_path, card)
+        print(f"figures written into {card_path}")
     return 0
 
 

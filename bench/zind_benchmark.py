@@ -35,6 +35,8 @@ CONFIGS = {
     # Issue 5's targets for the learned verifier: localization and IoU only.
     "gt+onnx": ("gt", "onnx", (80.0, None, None, 0.75)),
     "horizon_net+onnx": ("horizon_net", "onnx", (57.0, None, None, 0.45)),
+    # Photos only: the tour's panos/ alone (no layouts, no calibration), the layout model.
+    "photos+onnx": ("model", "onnx", (50.0, None, None, 0.40)),
 }
 SALVE_OWN_CODE = {  # SALVe's own code on this tour with the same oracle (issue 2)
     "gt+oracle": "31/32, 0.06 deg, 0.061 m, IoU 0.936",
@@ -44,6 +46,18 @@ PAPER = {  # ZInD test split means / medians (../shared/benchmark/README.md)
     "gt": "paper GT W/D/O+layout: loc 88.6/93.4 %, rot 5.02/0.21 deg, trans 0.98/0.22 m, IoU 0.78/0.86",
     "horizon_net": "paper predicted: loc 60.7/57.1 %, rot 3.73/0.17 deg, trans 0.80/0.25 m, IoU 0.49/0.45",
 }
+PAPER["model"] = PAPER["horizon_net"]
+
+
+def photos_only(tour: Path, folder: Path) -> Path:
+    """A tour directory holding the tour's panos/ alone (linked), as a capture app sends it."""
+    photos = folder / "photos_only_tour"
+    (photos / "panos").mkdir(parents=True, exist_ok=True)
+    for path in sorted((tour / "panos").iterdir()):
+        link = photos / "panos" / path.name
+        if not link.exists():
+            link.symlink_to(path.resolve())
+    return photos
 
 
 def run_reconstruct(tour: Path, out: Path, layouts: str, verifier: str, extra: list[str]) -> dict:
@@ -83,7 +97,8 @@ def main() -> int:
             continue
         out = args.out / name
         extra = ["--model", str(args.model)] if verifier == "onnx" and args.model else []
-        run = run_reconstruct(args.tour, out, layouts, verifier, extra)
+        tour = photos_only(args.tour, args.out) if layouts == "model" else args.tour
+        run = run_reconstruct(tour, out, layouts, verifier, extra)
         report = json.loads((out / "report.json").read_text())
         evaluation = evaluate_outputs(out, args.tour / "zind_data.json").to_dict()
         poses, floorplan = evaluation["poses"], evaluation["floorplan"]
@@ -132,6 +147,12 @@ def main() -> int:
             if name in SALVE_OWN_CODE:
                 print(f"SALVe's own code: {SALVE_OWN_CODE[name]}")
         print(PAPER[layouts])
+        if layouts == "model":
+            ok = row["wall_s"] <= 30 and row["stages"]["layout"] <= 16
+            print(
+                f"speed targets (layout stage <= 16 s, whole run <= 30 s): "
+                f"{'MET' if ok else 'MISSED'}"
+            )
         if verifier == "geometric":
             ok = row["wall_s"] <= 60 and row["peak_rss_mb"] <= 2048
             print(f"speed target (<= 60 s wall, <= 2 GB peak): {'MET' if ok else 'MISSED'}")

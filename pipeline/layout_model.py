@@ -8,7 +8,7 @@ a room (no torch here):
 
 * the floor polygon: the per-column boundary projected onto the floor, then fitted
   wall by wall between the detected corners. A wall is snapped to the room's dominant
-  axes only where its fitted direction is already within ``SNAP_DEG`` of one, so
+  axes only where its fitted direction is already within ``snap_deg`` of one, so
   angled walls, bays and L shapes keep their measured directions;
 * windows, doors and openings as runs of columns of one class;
 * the ceiling height, from the floor and ceiling boundaries of the same columns;
@@ -37,11 +37,22 @@ MODEL_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_MODEL = MODEL_DIR / "layout.onnx"
 #: Columns of the HorizonNet-format files (what ``--layouts horizon_net`` reads).
 HN_WIDTH, HN_HEIGHT = 1024, 512
-#: Fitted walls within this many degrees of the room's dominant axes are snapped to them.
-SNAP_DEG = 8.0
-CORNER_THRESHOLD = 0.5
-#: The wall fit replaces the per-column boundary only where they overlap at least this much.
-FIT_MIN_IOU = 0.93
+
+
+@dataclass(frozen=True)
+class PostProcessing:
+    """The post-processing's constants (chosen on held-out synthetic homes,
+    ``bench/layout_postprocess_sweep.py``)."""
+
+    #: Fitted walls within this many degrees of the room's dominant axes are snapped to them.
+    snap_deg: float = 8.0
+    #: A corner is a local maximum of the corner probability at least this high.
+    corner_threshold: float = 0.5
+    #: The wall fit replaces the per-column boundary only where they overlap this much.
+    fit_min_iou: float = 0.93
+
+
+DEFAULT_POST_PROCESSING = PostProcessing()
 #: Fewest model columns a window, door or opening spans.
 MIN_WDO_COLUMNS = 2
 #: A pano counts as showing no room when its grey levels vary less than this ...
@@ -50,6 +61,9 @@ MIN_IMAGE_STD = 0.02
 MAX_MEDIAN_UNCERTAINTY_PX = 40.0
 #: ... or the room's floor area falls outside this range (square meters).
 ROOM_AREA_RANGE_M2 = (0.8, 250.0)
+#: Views averaged at inference: (mirrored, columns rolled). A roll by an odd number of
+#: columns changes the phase of the network's stride-2 columns; a mirror is a new view.
+TEST_VIEWS: tuple[tuple[bool, int], ...] = ((False, 0), (True, 0), (False, 1), (True, 1))
 #: Where a reconstruction writes the layout model's files (``OUT_DIR/layouts/<stem>.json``).
 LAYOUTS_DIR = "layouts"
 
@@ -82,11 +96,11 @@ def _columns_u(width: int) -> np.ndarray:
     return (np.arange(width) + 0.5) / width
 
 
-def _corner_columns(corner: np.ndarray) -> np.ndarray:
+def _corner_columns(corner: np.ndarray, threshold: float) -> np.ndarray:
     """Local maxima (circular, +-2 columns) above the threshold."""
     width = len(corner)
     neighbourhood = np.stack([np.roll(corner, s) for s in (-2, -1, 1, 2)])
-    peak = (corner >= CORNER_THRESHOLD) & (corner >= neighbourhood.max(axis=0))
+    peak = (corner >= threshold) & (corner >= neighbourhood.max(axis=0))
     # a plateau of equal values: keep its first column
     peak &= ~((corner == np.roll(corner, 1)) & np.roll(peak, 1))
     return np.nonzero(peak)[0] if width else np.zeros(0, dtype=int)
@@ -122,11 +136,14 @@ def _ray_hit(theta: float, p: np.ndarray, d: np.ndarray) -> np.ndarray | None:
 
 
 def fit_walls(
-    raw_polygon: np.ndarray, confidence: np.ndarray, corner_columns: np.ndarray
+    raw_polygon: np.ndarray,
+    confidence: np.ndarray,
+    corner_columns: np.ndarray,
+    settings: PostProcessing = DEFAULT_POST_PROCESSING,
 ) -> np.ndarray | None:
     """A polygon of straight walls fitted to the per-column boundary between corners.
 
-    Walls within ``SNAP_DEG`` of the dominant axes (a length-weighted circular mean of
+    Walls within ``settings.snap_deg`` of the dominant axes (a length-weighted circular mean of
     wall directions modulo 90 degrees) take the axis direction; other walls keep theirs.
     Where two consecutive walls are nearly parallel (a wall hidden behind a corner), the
     corner column's ray gives one vertex on each. None when no valid room comes out.
@@ -150,13 +167,13 @@ def fit_walls(
     weights = np.array([w for _, _, w in lines])
     axis = np.angle(np.sum(weights * np.exp(4j * angles))) / 4.0
     # once more from the walls near those axes only, so angled walls do not pull them
-    near = np.abs(cv.wrap_angle(4.0 * (angles - axis))) / 4.0 < np.deg2rad(SNAP_DEG)
+    near = np.abs(cv.wrap_angle(4.0 * (angles - axis))) / 4.0 < np.deg2rad(settings.snap_deg)
     if near.any():
         axis = np.angle(np.sum((weights * near) * np.exp(4j * angles))) / 4.0
     snapped = []
     for (centre, direction, _), angle in zip(lines, angles, strict=True):
         offset = cv.wrap_angle(4.0 * (angle - axis)) / 4.0
-        if abs(offset) < np.deg2rad(SNAP_DEG):
+        if abs(offset) < np.deg2rad(settings.snap_deg):
             angle = angle - offset
             direction = np.array([np.cos(angle), np.sin(angle)])
         snapped.append((centre, direction))
@@ -184,7 +201,7 @@ def fit_walls(
     if not shape.is_valid or not shape.contains(Point(0.0, 0.0)) or raw_shape.area <= 0:
         return None
     union = shape.union(raw_shape).area
-    if union <= 0 or shape.intersection(raw_shape).area / union < FIT_MIN_IOU:
+    if union <= 0 or shape.intersection(raw_shape).area / union < settings.fit_min_iou:
         return None  # the fit disagrees with what the columns see: keep the columns
     return polygon
 
@@ -225,7 +242,10 @@ def _ceiling_height(
 
 
 def decode_columns(
-    columns: np.ndarray, camera_height_m: float, image_std: float | None = None
+    columns: np.ndarray,
+    camera_height_m: float,
+    image_std: float | None = None,
+    settings: PostProcessing = DEFAULT_POST_PROCESSING,
 ) -> DecodedLayout:
     """The model's (8, W) column outputs -> a room (see the module docstring)."""
     floor_v = np.clip(columns[0].astype(np.float64), 0.5 + 1e-3, 1.0)
@@ -242,8 +262,8 @@ def decode_columns(
 
     distance = np.hypot(raw_polygon[:, 0], raw_polygon[:, 1])
     confidence = boundary_confidence(distance, camera_height_m, uncertainty_px * np.pi / HN_HEIGHT)
-    corner_columns = _corner_columns(corner)
-    fitted_polygon = fit_walls(raw_polygon, confidence, corner_columns)
+    corner_columns = _corner_columns(corner, settings.corner_threshold)
+    fitted_polygon = fit_walls(raw_polygon, confidence, corner_columns, settings)
     polygon = raw_polygon if fitted_polygon is None else fitted_polygon
 
     problem = ""
@@ -300,7 +320,13 @@ def horizon_net_document(decoded: DecodedLayout, camera_height_m: float) -> dict
         rows = raw_rows
     ceiling_rows = _resample(decoded.ceiling_v, HN_WIDTH) * HN_HEIGHT - 0.5
     uncertainty = _resample(decoded.uncertainty_px, HN_WIDTH)
-    corners_u, corners_v = cv.floor_points_to_boundary(decoded.polygon, camera_height_m)
+    if decoded.fitted:
+        corners_u, corners_v = cv.floor_points_to_boundary(decoded.polygon, camera_height_m)
+    else:  # the detected corners on the network's boundary
+        corners_u = np.asarray(decoded.corners_u)
+        corners_v = np.interp(
+            corners_u, _columns_u(len(decoded.floor_v)), decoded.floor_v, period=1.0
+        )
     corners = []
     for k in np.argsort(corners_u, kind="stable"):
         corners += [[float(corners_u[k]), float(1.0 - corners_v[k])]]
@@ -399,9 +425,27 @@ class LayoutModel:
         rgb = small[..., ::-1].astype(np.float32) / 255.0
         return np.ascontiguousarray(rgb.transpose(2, 0, 1)), float(rgb.mean(axis=2).std())
 
-    def run(self, batch: np.ndarray) -> np.ndarray:
-        """(N, 3, H, W) prepared inputs -> (N, 8, W) column outputs."""
-        return self.session.run(None, {self.session.get_inputs()[0].name: batch})[0]
+    def run(
+        self, batch: np.ndarray, views: tuple[tuple[bool, int], ...] = TEST_VIEWS
+    ) -> np.ndarray:
+        """(N, 3, H, W) prepared inputs -> (N, 8, W) column outputs, averaged over ``views``.
+
+        A view is (mirrored, columns rolled): the panorama seen mirrored and turned, whose
+        outputs are turned and mirrored back before averaging (logits and rows alike).
+        """
+        inputs = []
+        for mirrored, shift in views:
+            view = np.roll(batch, shift, axis=-1)
+            inputs.append(view[..., ::-1] if mirrored else view)
+        name = self.session.get_inputs()[0].name
+        outputs = self.session.run(None, {name: np.ascontiguousarray(np.concatenate(inputs))})[0]
+        n = len(batch)
+        total = np.zeros_like(outputs[:n])
+        for k, (mirrored, shift) in enumerate(views):
+            out = outputs[k * n : (k + 1) * n]
+            out = out[..., ::-1] if mirrored else out
+            total += np.roll(out, -shift, axis=-1)
+        return total / len(views)
 
 
 def predict_layouts(

@@ -248,3 +248,14 @@ def test_a_broken_model_is_an_installation_error_not_a_bad_tour(photos_only_tour
     error = capsys.readouterr().err
     assert "installation error" in error and str(path) in error
     assert not (tmp_path / "o").exists()
+
+
+def test_horizon_net_reader_refuses_non_finite_boundaries():
+    from pipeline.data import TourError
+    from pipeline.layout import room_layout_from_horizon_net_document
+
+    document = horizon_net_document(decode_columns(_columns(_truth(RECTANGLE)), CAMERA_M), CAMERA_M)
+    raw = document["predictions"]["room_shape"]["raw_predictions"]
+    raw["floor_boundary"][10] = float("nan")
+    with pytest.raises(TourError, match="p.json: floor_boundary .* finite"):
+        room_layout_from_horizon_net_document(document, Path("p.json"), "p", CAMERA_M, 2.5)

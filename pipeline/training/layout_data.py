@@ -11,6 +11,10 @@ per image column, from the pano's exact ground truth:
 * ``wdo``: 0 none, then ``1 + WDO_TYPES.index(kind)`` where a door, window or
   opening of the room is seen.
 
+Each pano also keeps its renderer label image (``render.LABEL_CODES``: floor, ceiling,
+wall, window, door leaf, furniture) at the input size, so training can recolour and
+retexture each kind of surface on its own (domain randomisation).
+
 Homes are cached in shards ``<cache_dir>/<split>/shard_<first seed>.npz``; an existing
 shard is skipped, so an interrupted build resumes. The room polygons of the held-out
 split are kept (flat, with offsets) for the 2D IoU of :mod:`bench.layout_heldout`.
@@ -103,9 +107,12 @@ def render_home(seed: int, data: dict) -> dict[str, np.ndarray]:
     render_w, render_h = data["render_size"]
     in_w, in_h = data["input_size"]
     options = render.RenderOptions(render_w, render_h)
-    images, targets, polygons, heights = [], [], [], []
+    images, labels, targets, polygons, heights = [], [], [], [], []
     for k, truth in enumerate(truths):
-        bgr = render.render_pano(home, scene, style, k, options).image
+        rendered = render.render_pano(home, scene, style, k, options)
+        bgr = rendered.image
+        label = render.label_image(scene, rendered.hits, truth.room)
+        labels.append(cv2.resize(label, (in_w, in_h), interpolation=cv2.INTER_NEAREST))
         quality = int(np.random.default_rng([seed, 2000 + k]).integers(70, 96))
         bgr = cv2.imdecode(np.frombuffer(render.encode_jpeg(bgr, quality), np.uint8), 1)
         small = cv2.resize(bgr, (in_w, in_h), interpolation=cv2.INTER_AREA)
@@ -115,6 +122,7 @@ def render_home(seed: int, data: dict) -> dict[str, np.ndarray]:
         heights.append(truth.camera_height_m)
     return {
         "images": np.stack(images),
+        "labels": np.stack(labels),
         "floor_v": np.stack([t.floor_v for t in targets]),
         "ceiling_v": np.stack([t.ceiling_v for t in targets]),
         "corner": np.stack([t.corner for t in targets]),

@@ -31,10 +31,73 @@ from pipeline.training.layout_model import OUTPUTS, build
 WDO_CLASS_WEIGHTS = (1.0, 2.0, 2.0, 2.0)  # none, door, window, opening
 
 
+def _smooth_field(
+    shape: tuple[int, int], cells: tuple[int, int], generator: torch.Generator
+) -> torch.Tensor:
+    """A low-frequency random field (mean 0, unit-ish scale) of ``shape``."""
+    coarse = torch.randn(1, 1, *cells, generator=generator)
+    return F.interpolate(coarse, size=shape, mode="bicubic", align_corners=False)[0, 0]
+
+
+def randomise_surfaces(
+    image: torch.Tensor, labels: torch.Tensor, generator: torch.Generator
+) -> torch.Tensor:
+    """Recolour and retexture each kind of surface of one render on its own.
+
+    The renderer's floors, walls, doors and furniture come from a few palettes and
+    textures; real homes have many more. Per surface kind (``render.LABEL_CODES``): a
+    random brightness and tint, a low-frequency texture (carpet, wood, stains, uneven
+    light), windows blown out toward white, and sunlit patches on the floor. The room's
+    geometry, and so every target, is unchanged.
+    """
+    _, h, w = image.shape
+    out = image.clone()
+    same_floor = bool(torch.rand(1, generator=generator) < 0.6)
+    floor_gain = None
+    for code in range(1, 8):
+        mask = labels == code
+        if not mask.any():
+            continue
+        if code == 2 and same_floor and floor_gain is not None:
+            gain = floor_gain
+        else:
+            brightness = torch.exp(0.3 * torch.randn(1, generator=generator))
+            tint = torch.exp(0.06 * torch.randn(3, generator=generator))
+            gain = (brightness * tint).view(3, 1, 1)
+            if code == 1:
+                floor_gain = gain
+        cells = (int(torch.randint(2, 9, (1,), generator=generator)),) * 2
+        amplitude = 0.3 * float(torch.rand(1, generator=generator))
+        texture = torch.exp(amplitude * _smooth_field((h, w), (cells[0], 2 * cells[1]), generator))
+        out = torch.where(mask, out * gain * texture, out)
+    windows = labels == 5
+    if windows.any() and torch.rand(1, generator=generator) < 0.5:
+        blow = 0.3 + 0.7 * float(torch.rand(1, generator=generator))
+        out = torch.where(windows, out * (1 - blow) + blow, out)
+    floor = (labels == 1) | (labels == 2)
+    if floor.any() and torch.rand(1, generator=generator) < 0.5:
+        rows = torch.arange(h).view(h, 1).float()
+        cols = torch.arange(w).view(1, w).float()
+        centre_row = h * (0.62 + 0.3 * float(torch.rand(1, generator=generator)))
+        centre_col = w * float(torch.rand(1, generator=generator))
+        half_h = h * (0.03 + 0.12 * float(torch.rand(1, generator=generator)))
+        half_w = w * (0.03 + 0.15 * float(torch.rand(1, generator=generator)))
+        dc = torch.remainder(cols - centre_col + w / 2, w) - w / 2
+        patch = (((rows - centre_row) / half_h) ** 2 + (dc / half_w) ** 2) < 1.0
+        sun = 1.5 + 1.5 * float(torch.rand(1, generator=generator))
+        out = torch.where(floor & patch, out * sun, out)
+    light = torch.exp(0.2 * _smooth_field((h, w), (3, 6), generator))
+    return (out * light).clamp(0, 1)
+
+
 def augment(
-    images: torch.Tensor, targets: dict[str, torch.Tensor], generator: torch.Generator
+    images: torch.Tensor,
+    targets: dict[str, torch.Tensor],
+    generator: torch.Generator,
+    labels: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Random yaw (a roll of columns), mirror, and camera-like photometric changes.
+    """Random yaw (a roll of columns), mirror, surface randomisation (where ``labels`` are
+    given, see :func:`randomise_surfaces`) and camera-like photometric changes.
 
     Rolling and mirroring move every per-column target with its column; a mirror keeps
     rows. Photometric changes stand in for real cameras' exposure, white balance,
@@ -52,6 +115,11 @@ def augment(
         if flips[k]:
             image = torch.flip(image, dims=[-1])
             moved = {key: torch.flip(value, dims=[-1]) for key, value in moved.items()}
+        if labels is not None:
+            label = torch.roll(labels[k], shift, dims=-1)
+            if flips[k]:
+                label = torch.flip(label, dims=[-1])
+            image = randomise_surfaces(image, label, generator)
         out_images[k] = image
         for key, value in moved.items():
             out_targets[key][k] = value
@@ -66,7 +134,7 @@ def augment(
     gamma = torch.exp(0.25 * torch.randn(b, 1, 1, 1, generator=generator))
     x = x.clamp_min(1e-4) ** gamma
     grey = x.mean(dim=1, keepdim=True)
-    saturation = 0.5 + 1.1 * draw(b, 1, 1, 1)
+    saturation = 0.5 + 0.8 * draw(b, 1, 1, 1)
     x = grey + (x - grey) * saturation
     mean = x.mean(dim=(1, 2, 3), keepdim=True)
     contrast = 0.7 + 0.8 * draw(b, 1, 1, 1)
@@ -205,7 +273,12 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
         model.train()
         index = np.sort(order[within * batch : (within + 1) * batch])
         generator = torch.Generator().manual_seed(seed * 1000003 + step)
-        images, targets = augment(*to_tensors(train_split, index), generator)
+        labels = (
+            torch.from_numpy(train_split["labels"][index])
+            if settings.get("surface_randomisation") and "labels" in train_split
+            else None
+        )
+        images, targets = augment(*to_tensors(train_split, index), generator, labels)
         parts = losses(model(images), targets, height)
         optimizer.zero_grad()
         parts["total"].backward()
