@@ -1,4 +1,4 @@
-"""Checks that output files follow ``../shared/spec/outputs.md``: used by tests and clients alike."""
+"""Checks that output files follow ``docs/outputs.md``: used by tests and clients alike."""
 
 from __future__ import annotations
 
@@ -138,6 +138,29 @@ def validate_report(data: dict) -> None:
         )
 
 
+def validate_model_layouts(out_dir: Path, pano_ids: list[str] | None = None) -> None:
+    """``layouts/<pano stem>.json``: one per pano, each readable as a HorizonNet prediction."""
+    from pipeline.data import TourError
+    from pipeline.layout import room_layout_from_horizon_net
+
+    files = sorted((out_dir / "layouts").glob("*.json"))
+    _require(bool(files), f"{out_dir / 'layouts'}: no layout files although layouts is 'model'")
+    if pano_ids is not None:
+        _require(
+            sorted(p.stem for p in files) == sorted(pano_ids),
+            f"{out_dir / 'layouts'}: one <pano stem>.json per pano expected",
+        )
+    for path in files:
+        try:
+            room_layout_from_horizon_net(path, path.stem, 1.45, 2.5)
+        except TourError as error:
+            raise ContractError(str(error)) from None
+        predictions = json.loads(path.read_text())["predictions"]
+        _require(
+            isinstance(predictions.get("room_found"), bool), f"{path}: room_found must be a bool"
+        )
+
+
 def validate_outputs(out_dir: Path, pano_ids: list[str] | None = None) -> None:
     """Raise :class:`ContractError` unless OUT_DIR holds all four outputs, each valid."""
     out_dir = Path(out_dir)
@@ -145,6 +168,9 @@ def validate_outputs(out_dir: Path, pano_ids: list[str] | None = None) -> None:
         _require((out_dir / name).is_file(), f"{out_dir / name}: missing")
     validate_geojson(json.loads((out_dir / "floorplan.geojson").read_text()), pano_ids)
     validate_alignments(json.loads((out_dir / "alignments.json").read_text()))
-    validate_report(json.loads((out_dir / "report.json").read_text()))
+    report = json.loads((out_dir / "report.json").read_text())
+    validate_report(report)
+    if report.get("layouts") == "model":
+        validate_model_layouts(out_dir, pano_ids)
     image = cv2.imdecode(np.fromfile(out_dir / "floorplan.png", np.uint8), cv2.IMREAD_COLOR)
     _require(image is not None and image.size > 0, "floorplan.png: not a readable PNG")

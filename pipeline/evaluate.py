@@ -1,7 +1,7 @@
 """Scoring a finished reconstruction against ZInD ground truth: the SALVe paper's metrics.
 
 :func:`evaluate_outputs` reads ``OUT_DIR/floorplan.geojson``, ``OUT_DIR/alignments.json`` and
-(optionally) ``OUT_DIR/report.json`` as ``../shared/spec/outputs.md`` defines them, and a
+(optionally) ``OUT_DIR/report.json`` as ``docs/outputs.md`` defines them, and a
 ZInD-format ``zind_data.json``. The metrics:
 
 * **Localization %**: the share of the outputs' panos (every one must be in the ground truth)

@@ -1,4 +1,4 @@
-"""Stage "export": the output files of ``../shared/spec/outputs.md``, each written atomically.
+"""Stage "export": the output files of ``docs/outputs.md``, each written atomically.
 
 ``floorplan.geojson``, ``floorplan.png``, ``alignments.json`` and ``report.json``.
 """
@@ -25,7 +25,7 @@ from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
 
-#: What a finished reconstruction returns (../shared/spec/outputs.md).
+#: What a finished reconstruction returns (docs/outputs.md).
 OUTPUT_FILES = ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json")
 WDO_MERGE_DISTANCE_M = 0.3
 # BGR colours of the drawing.

@@ -57,8 +57,12 @@ DEFAULT_POST_PROCESSING = PostProcessing()
 MIN_WDO_COLUMNS = 2
 #: A pano counts as showing no room when its grey levels vary less than this ...
 MIN_IMAGE_STD = 0.02
-#: ... or the median floor-boundary uncertainty exceeds this many pixels of a 512-row image,
-MAX_MEDIAN_UNCERTAINTY_PX = 40.0
+#: ... or the median floor-boundary uncertainty exceeds this many pixels of a 512-row image
+#: (held-out synthetic rooms: at most 12; black, noise and outdoor-like images: 35 or more),
+MAX_MEDIAN_UNCERTAINTY_PX = 20.0
+#: ... or no wall-wall corner scores this high (held-out rooms: 0.68 or more; those images:
+#: under 0.5),
+MIN_CORNER_SCORE = 0.5
 #: ... or the room's floor area falls outside this range (square meters).
 ROOM_AREA_RANGE_M2 = (0.8, 250.0)
 #: Views averaged at inference: (mirrored, columns rolled). A roll by an odd number of
@@ -275,6 +279,8 @@ def decode_columns(
         problem = "no floor-wall boundary below the horizon"
     elif median_uncertainty > MAX_MEDIAN_UNCERTAINTY_PX:
         problem = f"the floor boundary is too uncertain (median {median_uncertainty:.1f} px)"
+    elif corner.max() < MIN_CORNER_SCORE:
+        problem = f"no wall-wall corner is seen (best corner score {corner.max():.2f})"
     elif not ROOM_AREA_RANGE_M2[0] <= area <= ROOM_AREA_RANGE_M2[1]:
         problem = f"implausible room area {area:.1f} m²"
     return DecodedLayout(

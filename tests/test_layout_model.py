@@ -13,6 +13,7 @@ import pytest
 
 from pipeline import conventions as cv
 from pipeline.cli import main
+from pipeline.contract import validate_outputs
 from pipeline.layout_model import (
     DEFAULT_MODEL,
     LayoutModel,
@@ -199,6 +200,7 @@ def test_photos_only_tour_reconstructs_and_reads_back_the_same(photos_only_tour,
     report = json.loads((out / "report.json").read_text())
     assert report["layouts"] == "model"
     stems = sorted(p.stem for p in (photos_only_tour / "panos").iterdir())
+    validate_outputs(out, stems)
     assert sorted(p.stem for p in (out / "layouts").glob("*.json")) == stems
     assert report["hypotheses"] > 0
 

@@ -40,7 +40,7 @@ def _smooth_field(
 
 
 def randomise_surfaces(
-    image: torch.Tensor, labels: torch.Tensor, generator: torch.Generator
+    image: torch.Tensor, labels: torch.Tensor, generator: torch.Generator, detail: bool = False
 ) -> torch.Tensor:
     """Recolour and retexture each kind of surface of one render on its own.
 
@@ -48,7 +48,9 @@ def randomise_surfaces(
     textures; real homes have many more. Per surface kind (``render.LABEL_CODES``): a
     random brightness and tint, a low-frequency texture (carpet, wood, stains, uneven
     light), windows blown out toward white, and sunlit patches on the floor. The room's
-    geometry, and so every target, is unchanged.
+    geometry, and so every target, is unchanged. With ``detail``, each surface also gets a
+    fine texture (one to four pixels: carpet pile, wood grain, tile speckle), which the
+    renderer's smooth materials lack and real photographs are full of.
     """
     _, h, w = image.shape
     out = image.clone()
@@ -69,6 +71,12 @@ def randomise_surfaces(
         cells = (int(torch.randint(2, 9, (1,), generator=generator)),) * 2
         amplitude = 0.3 * float(torch.rand(1, generator=generator))
         texture = torch.exp(amplitude * _smooth_field((h, w), (cells[0], 2 * cells[1]), generator))
+        if detail:
+            grain = 2 ** int(torch.randint(0, 3, (1,), generator=generator))
+            fine = 0.1 * float(torch.rand(1, generator=generator))
+            texture = texture * torch.exp(
+                fine * _smooth_field((h, w), (h // grain, w // grain), generator)
+            )
         out = torch.where(mask, out * gain * texture, out)
     windows = labels == 5
     if windows.any() and torch.rand(1, generator=generator) < 0.5:
@@ -95,6 +103,7 @@ def augment(
     targets: dict[str, torch.Tensor],
     generator: torch.Generator,
     labels: torch.Tensor | None = None,
+    detail: bool = False,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Random yaw (a roll of columns), mirror, surface randomisation (where ``labels`` are
     given, see :func:`randomise_surfaces`) and camera-like photometric changes.
@@ -119,7 +128,7 @@ def augment(
             label = torch.roll(labels[k], shift, dims=-1)
             if flips[k]:
                 label = torch.flip(label, dims=[-1])
-            image = randomise_surfaces(image, label, generator)
+            image = randomise_surfaces(image, label, generator, detail)
         out_images[k] = image
         for key, value in moved.items():
             out_targets[key][k] = value
@@ -231,6 +240,12 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
     print(f"[layout train] {n} training panos, {len(val_split['images'])} held-out", flush=True)
 
     model = build(config["model"], height)
+    parent = settings.get("init_from_config")
+    if parent:  # fine-tuning: start from another run's best epoch (trained first if need be)
+        parent_config = json.loads(Path(parent).read_text())
+        if not (Path(parent_config["train"]["checkpoint_dir"]) / "best.pt").is_file():
+            train(parent_config)
+        model.load_state_dict(best_checkpoint(parent_config)[0].state_dict())
     epochs, batch = int(settings["epochs"]), int(settings["batch_size"])
     steps_per_epoch = n // batch
     total_steps = epochs * steps_per_epoch
@@ -278,7 +293,9 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             if settings.get("surface_randomisation") and "labels" in train_split
             else None
         )
-        images, targets = augment(*to_tensors(train_split, index), generator, labels)
+        images, targets = augment(
+            *to_tensors(train_split, index), generator, labels, bool(settings.get("detail_texture"))
+        )
         parts = losses(model(images), targets, height)
         optimizer.zero_grad()
         parts["total"].backward()
