@@ -261,3 +261,17 @@ def test_horizon_net_reader_refuses_non_finite_boundaries():
     raw["floor_boundary"][10] = float("nan")
     with pytest.raises(TourError, match="p.json: floor_boundary .* finite"):
         room_layout_from_horizon_net_document(document, Path("p.json"), "p", CAMERA_M, 2.5)
+
+
+@needs_model
+def test_panoplan_layout_works_on_a_single_panorama(photos_only_tour, tmp_path):
+    one = tmp_path / "one"
+    (one / "panos").mkdir(parents=True)
+    first = sorted((photos_only_tour / "panos").iterdir())[0]
+    shutil.copy(first, one / "panos" / first.name)
+    assert main(["layout", str(one), "--out", str(tmp_path / "layouts"), "--quiet"]) == 0
+    written = list((tmp_path / "layouts").glob("*.json"))
+    assert [p.stem for p in written] == [first.stem]
+    predictions = json.loads(written[0].read_text())["predictions"]
+    assert predictions["room_found"] is True
+    assert len(predictions["room_shape"]["raw_predictions"]["floor_boundary"]) == 1024

@@ -509,6 +509,13 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
             (folder / "floorplan.png").write_bytes(png.content)
             (folder / "alignments.json").write_text(json.dumps(alignments))
             (folder / "report.json").write_bytes(report.content)
+            if report.json().get("layouts") == "model":  # the layout model's files too
+                listing = client.get(f"{base}/model_layouts", headers=auth(key)).json()
+                (folder / "layouts").mkdir()
+                for item in listing["items"]:
+                    answer = client.get(item["url"], headers=auth(key))
+                    assert answer.status_code == 200, answer.text
+                    (folder / "layouts" / item["name"]).write_bytes(answer.content)
             validate_outputs(folder, pano_ids)
         finally:
             drop_dir(folder)
