@@ -91,12 +91,10 @@ def _reconstruct(args: argparse.Namespace) -> int:
 def _layout(args: argparse.Namespace) -> int:
     from pipeline.files import atomic_write_bytes
     from pipeline.layout_model import document_bytes, predict_layouts
-    from pipeline.tour import list_panos
+    from pipeline.tour import list_panos, tour_camera_height
 
     panos = list_panos(args.tour_dir)
-    camera_height_m = args.camera_height_m or DEFAULT_CAMERA_HEIGHT_M
-    if not 0.3 <= camera_height_m <= 3.0:
-        raise TourError(f"camera_height_m: {camera_height_m} m is outside 0.3..3.0 m")
+    camera_height_m = tour_camera_height(args.tour_dir, args.camera_height_m)
     progress = StageProgress(enabled=not args.quiet)
     try:
         documents = predict_layouts(
@@ -168,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     lay.add_argument(
         "--camera-height-m",
         type=float,
-        help=f"camera height in meters (sets the metric scale); default {DEFAULT_CAMERA_HEIGHT_M}",
+        help="camera height in meters (sets the metric scale); default: the tour's "
+        f"zind_data.json calibration, else {DEFAULT_CAMERA_HEIGHT_M}",
     )
     lay.add_argument("--model", type=Path, help="layout model ONNX file (default: the shipped one)")
     lay.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -32,6 +32,8 @@ from shapely.geometry import Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.files import file_sha256
+from pipeline.layout import boundary_confidence
+from pipeline.synth import project
 
 MODEL_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_MODEL = MODEL_DIR / "layout.onnx"
@@ -57,6 +59,8 @@ DEFAULT_POST_PROCESSING = PostProcessing()
 MIN_WDO_COLUMNS = 2
 #: A pano counts as showing no room when its grey levels vary less than this ...
 MIN_IMAGE_STD = 0.02
+#: ... or the median floor boundary is no lower than this normalised row (the horizon is 0.5),
+MIN_MEDIAN_FLOOR_V = 0.52
 #: ... or the median floor-boundary uncertainty exceeds this many pixels of a 512-row image
 #: (held-out synthetic rooms: at most 12; black, noise and outdoor-like images: 35 or more),
 MAX_MEDIAN_UNCERTAINTY_PX = 20.0
@@ -251,7 +255,11 @@ def decode_columns(
     image_std: float | None = None,
     settings: PostProcessing = DEFAULT_POST_PROCESSING,
 ) -> DecodedLayout:
-    """The model's (8, W) column outputs -> a room (see the module docstring)."""
+    """The model's (8, W) column outputs -> a room (see the module docstring).
+
+    ``image_std``: the grey-level spread of the model's input, for the no-room verdict on a
+    flat image; ``settings``: the post-processing's constants.
+    """
     floor_v = np.clip(columns[0].astype(np.float64), 0.5 + 1e-3, 1.0)
     scale = np.exp(columns[1].astype(np.float64))
     uncertainty_px = np.sqrt(2.0) * scale * HN_HEIGHT  # Laplace standard deviation
@@ -261,9 +269,6 @@ def decode_columns(
     width = columns.shape[1]
     u = _columns_u(width)
     raw_polygon = cv.floor_points_from_boundary(u, floor_v, camera_height_m)
-
-    from pipeline.layout import boundary_confidence
-
     distance = np.hypot(raw_polygon[:, 0], raw_polygon[:, 1])
     confidence = boundary_confidence(distance, camera_height_m, uncertainty_px * np.pi / HN_HEIGHT)
     corner_columns = _corner_columns(corner, settings.corner_threshold)
@@ -275,7 +280,7 @@ def decode_columns(
     median_uncertainty = float(np.median(uncertainty_px))
     if image_std is not None and image_std < MIN_IMAGE_STD:
         problem = f"the image is nearly uniform (grey-level spread {image_std:.3f})"
-    elif np.median(columns[0]) < 0.52:
+    elif np.median(columns[0]) < MIN_MEDIAN_FLOOR_V:
         problem = "no floor-wall boundary below the horizon"
     elif median_uncertainty > MAX_MEDIAN_UNCERTAINTY_PX:
         problem = f"the floor boundary is too uncertain (median {median_uncertainty:.1f} px)"
@@ -313,8 +318,6 @@ def horizon_net_document(decoded: DecodedLayout, camera_height_m: float) -> dict
     stays in ``network_floor_boundary``. Added fields: ``ceiling_height_m``,
     ``camera_height_m``, ``room_found`` and ``problem``, ``layout_model``.
     """
-    from pipeline.synth import project
-
     theta = cv.column_to_azimuth(_columns_u(HN_WIDTH))
     distance = project.ray_distances(decoded.polygon, theta)
     raw_rows = _resample(decoded.floor_v, HN_WIDTH) * HN_HEIGHT - 0.5

@@ -141,6 +141,29 @@ def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth
     return GroundTruth(wTi, complete, room_of, heights, float(scale_m or 1.0), path)
 
 
+def choose_camera_height(
+    camera_height_m: float | None, ground_truth: GroundTruth | None
+) -> tuple[float, str]:
+    """The camera height and where it came from: the option, else the tour's calibration
+    (``zind_data.json``), else ``conventions.DEFAULT_CAMERA_HEIGHT_M``."""
+    if camera_height_m is not None:
+        if not 0.3 <= camera_height_m <= 3.0:
+            raise TourError(f"camera_height_m: {camera_height_m} m is outside 0.3..3.0 m")
+        return camera_height_m, "option"
+    if ground_truth is not None and ground_truth.camera_height_m:
+        return float(np.median(list(ground_truth.camera_height_m.values()))), "zind_data.json"
+    return cv.DEFAULT_CAMERA_HEIGHT_M, "default"
+
+
+def tour_camera_height(tour_dir: Path, camera_height_m: float | None) -> float:
+    """:func:`choose_camera_height` for a tour directory (reads its zind_data.json, if any)."""
+    zind_path = tour_dir / "zind_data.json"
+    if camera_height_m is not None or not zind_path.is_file():
+        return choose_camera_height(camera_height_m, None)[0]
+    panos = {p.pano_id for p in list_panos(tour_dir)}
+    return choose_camera_height(None, zind_ground_truth(read_zind(zind_path), zind_path, panos))[0]
+
+
 def load_tour(
     tour_dir: Path | str,
     layouts: str = "auto",
@@ -171,16 +194,7 @@ def load_tour(
         raise TourError(f"{zind_path}: names none of the panos in {tour_dir / 'panos'}")
     layouts = resolve_layout_source(tour_dir, layouts, zind)
 
-    if camera_height_m is not None:
-        if not 0.3 <= camera_height_m <= 3.0:
-            raise TourError(f"camera_height_m: {camera_height_m} m is outside 0.3..3.0 m")
-        height_source = "option"
-    elif ground_truth is not None:
-        camera_height_m = float(np.median(list(ground_truth.camera_height_m.values())))
-        height_source = "zind_data.json"
-    else:
-        camera_height_m = cv.DEFAULT_CAMERA_HEIGHT_M
-        height_source = "default"
+    camera_height_m, height_source = choose_camera_height(camera_height_m, ground_truth)
 
     room_layouts: dict[str, RoomLayout] = {}
     predicted: dict[str, dict] = {}

@@ -17,7 +17,7 @@ retexture each kind of surface on its own (domain randomisation).
 
 Homes are cached in shards ``<cache_dir>/<split>/shard_<first seed>.npz``; an existing
 shard is skipped, so an interrupted build resumes. The room polygons of the held-out
-split are kept (flat, with offsets) for the 2D IoU of :mod:`bench.layout_heldout`.
+split are kept (flat, with offsets) for the 2D IoU that ``bench/layout_benchmark.py`` reports.
 
 ``python -m pipeline.training.layout_data --config configs/layout.json``
 """

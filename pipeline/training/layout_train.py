@@ -280,7 +280,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             },
         )
 
-    start = time.perf_counter()
+    start, first_step = time.perf_counter(), step
     running: dict[str, float] = {}
     while step < total_steps:
         epoch, within = divmod(step, steps_per_epoch)
@@ -307,7 +307,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
         if step % 20 == 0:
             mean = {key: value / 20 for key, value in running.items()}
             running = {}
-            rate = step / max(time.perf_counter() - start, 1e-9)
+            rate = (step - first_step) / max(time.perf_counter() - start, 1e-9)
             print(
                 f"[layout train] step {step}/{total_steps} epoch {epoch + 1} "
                 + " ".join(f"{key} {value:.3f}" for key, value in mean.items())
