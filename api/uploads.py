@@ -15,6 +15,7 @@ import shutil
 import stat
 import uuid
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -240,6 +241,22 @@ def _zip_refusal(message: str, name: str | None = None) -> ApiError:
     return ApiError(422, "unsafe_zip", message, {"entry": name} if name else None)
 
 
+def _read_entry(archive: zipfile.ZipFile, entry: zipfile.ZipInfo, name: str) -> bytes:
+    """One entry's bytes (at most its header's size, CRC checked), or a 422 naming it."""
+    if entry.flag_bits & 0x1:
+        raise ApiError(
+            422, "damaged_zip", f"tour zip entry {name!r} is encrypted; send it unencrypted",
+            {"entry": name},
+        )  # fmt: skip
+    try:
+        return archive.read(entry)
+    except NotImplementedError:
+        problem = "uses a compression method this server cannot read; use deflate or store"
+    except (zipfile.BadZipFile, zlib.error, EOFError, RuntimeError, ValueError) as error:
+        problem = f"is damaged ({error}); zip the tour again"
+    raise ApiError(422, "damaged_zip", f"tour zip entry {name!r} {problem}", {"entry": name})
+
+
 def extract_tour_zip(path: Path, staging: Staging, settings: Settings) -> tuple[int, int]:
     """Unpack a tour zip into staging, checking every entry; returns (panos, bytes)."""
     try:
@@ -305,7 +322,7 @@ def extract_tour_zip(path: Path, staging: Staging, settings: Settings) -> tuple[
                     f"{name}: {entry.file_size} bytes is over the limit of {limit} ({setting})",
                     {"entry": name},
                 )
-            data = archive.read(entry)  # reads at most file_size bytes, then checks the CRC
+            data = _read_entry(archive, entry, name)
             size += len(data)
             if size > settings.max_zip_uncompressed_bytes:
                 raise ApiError(

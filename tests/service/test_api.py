@@ -245,6 +245,36 @@ def test_unsafe_or_oversized_zips_are_refused(
     assert not (Path(settings.data_dir).parent / "evil.jpg").exists()
 
 
+def _patched_zip(flag_bits: int = 0, method: int | None = None, corrupt: bool = False) -> bytes:
+    """A one-pano zip whose headers say encrypted / an unknown method, or whose data is bad."""
+    data = bytearray(_zip([("panos/a.jpg", jpeg_bytes(512, 256))]))
+    for signature, flags_at, method_at in ((b"PK\x03\x04", 6, 8), (b"PK\x01\x02", 8, 10)):
+        at = data.find(signature)
+        data[at + flags_at] |= flag_bits
+        if method is not None:
+            data[at + method_at : at + method_at + 2] = method.to_bytes(2, "little")
+    if corrupt:  # one byte of the stored image: its CRC no longer matches
+        data[data.find(b"JFIF") + 1] ^= 0xFF
+    return bytes(data)
+
+
+@pytest.mark.parametrize(
+    ("data", "words"),
+    [
+        (_patched_zip(corrupt=True), "damaged"),
+        (_patched_zip(flag_bits=1), "encrypted"),
+        (_patched_zip(method=99), "compression method"),
+    ],
+)
+def test_damaged_zip_entries_are_refused_naming_them(settings: Settings, data, words) -> None:
+    answer = client_for(settings).post(
+        "/v1/jobs", files={"tour": ("t.zip", data, "application/zip")}, headers=auth()
+    )
+    assert_error(answer, 422, "damaged_zip", words)
+    assert "panos/a.jpg" in answer.json()["error"]["message"]
+    assert leftovers(settings) == []
+
+
 def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Path) -> None:
     tour = make_tour(tmp_path / "t", n=3)
     small = jpeg_bytes()
