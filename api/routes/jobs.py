@@ -414,6 +414,8 @@ def _decode_cursor(cursor: str) -> tuple:
 
     try:
         created, job_id = json.loads(base64.urlsafe_b64decode(cursor.encode()))
+        if not isinstance(job_id, str):  # compared with a text column: anything else is a 500
+            raise TypeError(job_id)
         return dt.datetime.fromisoformat(created), job_id
     except Exception:  # noqa: BLE001
         raise ApiError(422, "invalid_cursor", "cursor: pass next_cursor unchanged") from None

@@ -529,6 +529,16 @@ def test_list_is_paginated_and_filtered(client: TestClient, tour: Path) -> None:
     cancelled = client.get("/v1/jobs?state=cancelled", headers=auth()).json()["jobs"]
     assert [j["id"] for j in cancelled] == [ids[0]]
     assert_error(client.get("/v1/jobs?state=done", headers=auth()), 422, "invalid_request", "state")
+    # crafted cursors: not base64, not JSON, an id that is not a string
+    for crafted in ("zzz", "bm9wZQ==", _cursor_of(["2026-01-01T00:00:00", 7])):
+        answer = client.get("/v1/jobs", params={"cursor": crafted}, headers=auth())
+        assert_error(answer, 422, "invalid_cursor")
+
+
+def _cursor_of(value: object) -> str:
+    import base64
+
+    return base64.urlsafe_b64encode(json.dumps(value).encode()).decode()
 
 
 def _write_results(settings: Settings, job_id: str) -> None:
