@@ -175,6 +175,10 @@ def check_layout(data: bytes, name: str, settings: Settings) -> str:
         )
     try:
         value = json.loads(data)
+    except RecursionError:
+        raise ApiError(
+            422, "invalid_layout", f"{name}: the JSON is nested too deeply", {"filename": name}
+        ) from None
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ApiError(
             415,

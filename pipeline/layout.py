@@ -127,6 +127,8 @@ def room_layout_from_horizon_net(
         document = json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise TourError(f"{path}: not valid JSON ({error})") from None
+    except RecursionError:
+        raise TourError(f"{path}: the JSON is nested too deeply for a HorizonNet file") from None
     except UnicodeDecodeError:
         raise TourError(f"{path}: not UTF-8 text; expected a HorizonNet JSON file") from None
     return room_layout_from_horizon_net_document(

@@ -107,6 +107,10 @@ def read_zind(path: Path) -> dict:
         return json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise TourError(f"{path}: not valid JSON ({error})") from None
+    except RecursionError:
+        raise TourError(f"{path}: the JSON is nested too deeply for a zind_data.json") from None
+    except UnicodeDecodeError:
+        raise TourError(f"{path}: not UTF-8 text; expected ZInD's zind_data.json") from None
 
 
 def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth:

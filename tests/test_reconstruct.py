@@ -165,6 +165,19 @@ def test_pano_without_layout(tour_dir, tmp_path, capsys):
     _expect_error(capsys, tour_dir, tmp_path / "out", "no layout for pano(s) extra_pano")
 
 
+def test_deeply_nested_or_binary_layout_files(tour_dir, tmp_path, capsys):
+    zind = tour_dir / "zind_data.json"
+    zind.write_text("[" * 100_000 + "]" * 100_000)
+    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", "nested too deeply")
+    zind.write_bytes(bytes(range(256)))
+    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", "not UTF-8")
+    zind.unlink()
+    (tour_dir / "horizon_net").mkdir()
+    for pano in (tour_dir / "panos").iterdir():
+        (tour_dir / "horizon_net" / f"{pano.stem}.json").write_text("[" * 100_000)
+    _expect_error(capsys, tour_dir, tmp_path / "out", "nested too deeply", layouts="horizon_net")
+
+
 def test_malformed_layout_files(tour_dir, tmp_path, capsys):
     (tour_dir / "zind_data.json").write_text("{not json")
     _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", "not valid JSON")

@@ -58,13 +58,14 @@ def parse_options(raw: Any) -> dict:
     if isinstance(raw, str):
         try:
             raw = json.loads(raw)
-        except json.JSONDecodeError as error:
+        except (json.JSONDecodeError, RecursionError) as error:
+            problem = str(error) if isinstance(error, ValueError) else "nested too deeply"
             raise ApiError(
                 422,
                 "invalid_options",
-                f"options: not JSON ({error}); send an object such as "
+                f"options: not JSON ({problem}); send an object such as "
                 '{"layouts": "gt", "threshold": 0.9}',
-                [{"field": "options", "problem": str(error)}],
+                [{"field": "options", "problem": problem}],
             ) from None
     if not isinstance(raw, dict):
         raise ApiError(422, "invalid_options", "options: must be a JSON object")

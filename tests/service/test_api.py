@@ -275,6 +275,18 @@ def test_damaged_zip_entries_are_refused_naming_them(settings: Settings, data, w
     assert leftovers(settings) == []
 
 
+def test_deeply_nested_json_is_refused_naming_the_field(settings: Settings) -> None:
+    client = client_for(settings)
+    photo = ("panos", ("a.jpg", jpeg_bytes(512, 256), "image/jpeg"))
+    nested = "[" * 100_000 + "]" * 100_000
+    answer = client.post("/v1/jobs", files=[photo], data={"options": nested}, headers=auth())
+    assert_error(answer, 422, "invalid_options", "nested too deeply")
+    layout = ("layouts", ("zind_data.json", nested.encode(), "application/json"))
+    answer = client.post("/v1/jobs", files=[photo, layout], headers=auth())
+    assert_error(answer, 422, "invalid_layout", "zind_data.json")
+    assert leftovers(settings) == []
+
+
 def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Path) -> None:
     tour = make_tour(tmp_path / "t", n=3)
     small = jpeg_bytes()
