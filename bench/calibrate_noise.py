@@ -90,7 +90,7 @@ def main() -> int:
     line = real(args.benchmark)
     print(line or f"real HorizonNet: {args.benchmark} is absent; only synthetic figures follow")
     print(
-        f"{'target (issue 3)':<22}             IoU mean 0.785 median 0.914  F1@0.7: doors 0.79  windows 0.64  openings 0.59"
+        f"{'target':<22}             IoU mean 0.785 median 0.914  F1@0.7: doors 0.79  windows 0.64  openings 0.59"
     )
     for level in args.levels:
         print(synthetic(level, args.homes, args.seed0))

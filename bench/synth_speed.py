@@ -2,7 +2,7 @@
 
     python bench/synth_speed.py [--out bench/out/synth_speed]
 
-Targets (issue 3): <= 2 s per pano, a 10-room 20-pano tour in <= 60 s, and
+Targets: <= 2 s per pano, a 10-room 20-pano tour in <= 60 s, and
 100-pano floors possible.
 """
 

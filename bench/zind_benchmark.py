@@ -2,7 +2,7 @@
 
 Runs every configuration as its own `panoplan reconstruct` process (so wall time and peak
 memory are the command's own), scores it with `panoplan evaluate`'s library, and prints a
-table beside the targets of issue 2 and the SALVe paper's figures.
+table beside the targets and the SALVe paper's figures.
 
     python bench/zind_benchmark.py [--tour ../shared/benchmark/zind_sample/000] [--out bench/out/zind]
 
@@ -32,13 +32,13 @@ CONFIGS = {
     "horizon_net+oracle": ("horizon_net", "oracle", (95.0, 0.6, 0.09, 0.90)),
     "gt+geometric": ("gt", "geometric", None),
     "horizon_net+geometric": ("horizon_net", "geometric", None),
-    # Issue 5's targets for the learned verifier: localization and IoU only.
+    # The learned verifier's targets: localization and IoU only.
     "gt+onnx": ("gt", "onnx", (80.0, None, None, 0.75)),
     "horizon_net+onnx": ("horizon_net", "onnx", (57.0, None, None, 0.45)),
     # Photos only: the tour's panos/ alone (no layouts, no calibration), the layout model.
     "photos+onnx": ("model", "onnx", (50.0, None, None, 0.40)),
 }
-SALVE_OWN_CODE = {  # SALVe's own code on this tour with the same oracle (issue 2)
+SALVE_OWN_CODE = {  # SALVe's own code on this tour with the same oracle
     "gt+oracle": "31/32, 0.06 deg, 0.061 m, IoU 0.936",
     "horizon_net+oracle": "32/32, 0.59 deg, 0.081 m, IoU 0.914",
 }

@@ -1,6 +1,6 @@
 """End to end on synthetic tours: GT layouts + oracle verifier must rebuild the whole floor.
 
-Issue 3: ``panoplan reconstruct`` with GT layouts and the oracle verifier localizes
+``panoplan reconstruct`` with GT layouts and the oracle verifier localizes
 100% of the panos with floorplan IoU >= 0.95, on tours of several seeds.
 """
 
