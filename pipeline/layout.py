@@ -116,6 +116,18 @@ def room_layout_from_zind(
     return RoomLayout(pano_id, polygon, confidence, wdos, unit_m, ceiling, "gt")
 
 
+def read_json(path: Path, expected: str) -> object:
+    """A layout file's JSON, or a TourError naming the file and what was ``expected``."""
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise TourError(f"{path}: not valid JSON ({error}); expected {expected}") from None
+    except RecursionError:
+        raise TourError(f"{path}: the JSON is nested too deeply for {expected}") from None
+    except UnicodeDecodeError:
+        raise TourError(f"{path}: not UTF-8 text; expected {expected}") from None
+
+
 def room_layout_from_horizon_net(
     path: Path,
     pano_id: str,
@@ -123,14 +135,7 @@ def room_layout_from_horizon_net(
     ceiling_height_m: float,
     warnings: list[str] | None = None,
 ) -> RoomLayout:
-    try:
-        document = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise TourError(f"{path}: not valid JSON ({error})") from None
-    except RecursionError:
-        raise TourError(f"{path}: the JSON is nested too deeply for a HorizonNet file") from None
-    except UnicodeDecodeError:
-        raise TourError(f"{path}: not UTF-8 text; expected a HorizonNet JSON file") from None
+    document = read_json(path, "a HorizonNet JSON file")
     return room_layout_from_horizon_net_document(
         document, path, pano_id, camera_height_m, ceiling_height_m, warnings
     )

@@ -10,7 +10,6 @@ problem with the tour raises :class:`TourError` naming the file and what to fix.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.data import GroundTruth, Pano, RoomLayout, Tour, TourError
 from pipeline.layout import (
+    read_json,
     room_layout_from_horizon_net,
     room_layout_from_horizon_net_document,
     room_layout_from_zind,
@@ -103,14 +103,7 @@ def _zind_panos(data: dict, path: Path) -> list[tuple[str, str, dict]]:
 
 
 def read_zind(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise TourError(f"{path}: not valid JSON ({error})") from None
-    except RecursionError:
-        raise TourError(f"{path}: the JSON is nested too deeply for a zind_data.json") from None
-    except UnicodeDecodeError:
-        raise TourError(f"{path}: not UTF-8 text; expected ZInD's zind_data.json") from None
+    return read_json(path, "ZInD's zind_data.json")
 
 
 def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth:
