@@ -6,7 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.synth.generate import MAX_ROOMS, SynthOptions, generate_tour
+from pipeline.synth.generate import (
+    MAX_ROOMS,
+    ZIND_LIKE_ROOMS,
+    SynthOptions,
+    generate_tour,
+    zind_like,
+)
 
 
 def _range(text: str) -> tuple[int, int]:
@@ -37,7 +43,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, required=True, help="same seed and options, same bytes")
     parser.add_argument("--out", type=Path, required=True, metavar="TOUR_DIR")
     parser.add_argument(
-        "--rooms", type=int, default=6, help=f"rooms on the floor (2..{MAX_ROOMS}; default 6)"
+        "--rooms",
+        type=int,
+        default=None,
+        help=f"rooms on the floor (2..{MAX_ROOMS}; default 6, or drawn with --zind-like)",
+    )
+    parser.add_argument(
+        "--zind-like",
+        action="store_true",
+        help=f"a floor as hard as a real one: {ZIND_LIKE_ROOMS[0]}-{ZIND_LIKE_ROOMS[1]} rooms "
+        "drawn from the seed, closets and hallways, every interior door one width, twin rooms",
     )
     parser.add_argument(
         "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"
@@ -73,7 +88,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     options = SynthOptions(
         seed=args.seed,
-        rooms=args.rooms,
+        rooms=args.rooms if args.rooms is not None else 6,
         panos_per_room=args.panos_per_room,
         width=args.size[0],
         height=args.size[1],
@@ -83,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         labels=args.labels,
         jpeg_quality=args.jpeg_quality,
     )
+    if args.zind_like:
+        options = zind_like(options, args.rooms)
     try:
         result = generate_tour(args.out, options)
     except (ValueError, RuntimeError) as error:

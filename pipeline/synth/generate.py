@@ -29,6 +29,8 @@ class SynthOptions:
     preview: bool = False
     labels: bool = False  # also write labels/<stem>.png (render.LABEL_CODES)
     jpeg_quality: int | None = None  # None: drawn per pano
+    door_width_m: float | None = None  # every interior door this wide; None: 0.7-1.0 m each
+    twin_share: float = 0.0  # chance that a cell is cut exactly in half (twin rooms)
 
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
@@ -40,6 +42,28 @@ class SynthOptions:
             raise ValueError(f"size: {self.width}x{self.height} must be W x W/2 with W >= 256")
         if self.layout_noise < 0:
             raise ValueError("layout noise: the level must be >= 0")
+        if self.door_width_m is not None and not 0.7 <= self.door_width_m <= 1.0:
+            raise ValueError(f"door width: {self.door_width_m} m is outside 0.7-1.0 m")
+        if not 0.0 <= self.twin_share <= 1.0:
+            raise ValueError(f"twin share: {self.twin_share} is outside 0-1")
+
+
+#: ZInD-sized floors (``zind_like``): rooms per floor, and the door widths of real homes.
+ZIND_LIKE_ROOMS = (18, 25)
+ZIND_LIKE_DOOR_WIDTHS_M = (0.76, 0.81, 0.86, 0.91)
+ZIND_LIKE_TWIN_SHARE = 0.4
+
+
+def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
+    """``options`` made as hard as a real home: 18-25 rooms (30 and more panos), closets and
+    hallways, every interior door one width, and twin rooms (cells cut exactly in half),
+    all drawn from the seed."""
+    rng = np.random.default_rng([options.seed, 91])
+    drawn_rooms = int(rng.integers(ZIND_LIKE_ROOMS[0], ZIND_LIKE_ROOMS[1] + 1))
+    options.rooms = rooms if rooms is not None else drawn_rooms
+    options.door_width_m = float(rng.choice(ZIND_LIKE_DOOR_WIDTHS_M))
+    options.twin_share = ZIND_LIKE_TWIN_SHARE
+    return options
 
 
 @dataclass
@@ -63,7 +87,13 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
     out_dir = Path(out_dir)
     home = generate_home(
         options.seed,
-        GenOptions(options.rooms, options.panos_per_room, options.furnished),
+        GenOptions(
+            options.rooms,
+            options.panos_per_room,
+            options.furnished,
+            options.door_width_m,
+            options.twin_share,
+        ),
     )
     truths = writer.pano_truths(home)
     result = SynthResult(home, truths, out_dir)

@@ -41,6 +41,11 @@ class GenOptions:
     rooms: int = 6
     panos_per_room: tuple[int, int] = (1, 3)
     furnished: bool = False
+    #: every interior door this wide (as in real homes, where most doors share one width);
+    #: None: each door drawn from 0.7-1.0 m
+    door_width_m: float | None = None
+    #: chance that a cell is cut exactly in half, which makes twin rooms
+    twin_share: float = 0.0
 
 
 @dataclass
@@ -194,7 +199,9 @@ def _on_boundary(ring: np.ndarray, points: np.ndarray, tol: float = 1e-7) -> boo
 # ---------------------------------------------------------------- generation
 
 
-def _split_cells(rng: np.random.Generator, footprint: Polygon, n_cells: int) -> list[Polygon]:
+def _split_cells(
+    rng: np.random.Generator, footprint: Polygon, n_cells: int, twin_share: float = 0.0
+) -> list[Polygon]:
     cells = [footprint]
     attempts = 0
     while len(cells) < n_cells and attempts < 400:
@@ -211,7 +218,8 @@ def _split_cells(rng: np.random.Generator, footprint: Polygon, n_cells: int) -> 
             tilt = math.radians(rng.uniform(10, 30)) * rng.choice([-1, 1])
             c, s = math.cos(tilt), math.sin(tilt)
             normal = np.array([c * normal[0] - s * normal[1], s * normal[0] + c * normal[1]])
-        frac = rng.uniform(0.3, 0.7)
+        # (no draw when twin_share is 0, so other homes stay as they were)
+        frac = 0.5 if twin_share and rng.random() < twin_share else rng.uniform(0.3, 0.7)
         centre = np.array([minx + frac * (maxx - minx), miny + frac * (maxy - miny)])
         centre = np.where(normal == 0, np.array(cell.centroid.coords[0]), centre)
         left = cell.intersection(_half_plane(centre, normal))
@@ -347,6 +355,7 @@ def _place_passage(
     rooms: list[Room],
     thickness: float,
     occupancy: _Occupancy,
+    door_width_m: float | None = None,
 ) -> Wdo | None:
     a, b = segment
     length = float(np.linalg.norm(b - a))
@@ -354,7 +363,7 @@ def _place_passage(
     normal = np.array([-d[1], d[0]])
     margin = thickness + 0.12
     if kind == "door":
-        width = rng.uniform(0.7, 1.0)
+        width = door_width_m if door_width_m is not None else rng.uniform(0.7, 1.0)
     else:
         width = rng.uniform(1.2, 4.0)
     width = min(width, length - 2 * margin - 0.02)
@@ -503,6 +512,7 @@ def _connect(
     rooms: list[Room],
     thickness: float,
     occupancy: _Occupancy,
+    door_width_m: float | None = None,
 ) -> list[Wdo]:
     """Doors and openings: a random spanning tree of the adjacency graph, plus a few loops."""
     n = len(rooms)
@@ -559,9 +569,13 @@ def _connect(
         for _, (i, j) in frontier:
             kind = kind_for(i, j)
             for segment in shared[(i, j)]:
-                wdo = _place_passage(rng, kind, i, j, segment, rooms, thickness, occupancy)
+                wdo = _place_passage(
+                    rng, kind, i, j, segment, rooms, thickness, occupancy, door_width_m
+                )
                 if wdo is None and kind == "opening":
-                    wdo = _place_passage(rng, "door", i, j, segment, rooms, thickness, occupancy)
+                    wdo = _place_passage(
+                        rng, "door", i, j, segment, rooms, thickness, occupancy, door_width_m
+                    )
                 if wdo is not None:
                     break
             if wdo is None:
@@ -583,7 +597,15 @@ def _connect(
         public = rooms[i].label in PUBLIC_TYPES and rooms[j].label in PUBLIC_TYPES
         if rng.random() < (0.6 if public else 0.15):
             wdo = _place_passage(
-                rng, kind_for(i, j), i, j, shared[(i, j)][0], rooms, thickness, occupancy
+                rng,
+                kind_for(i, j),
+                i,
+                j,
+                shared[(i, j)][0],
+                rooms,
+                thickness,
+                occupancy,
+                door_width_m,
             )
             if wdo is not None:
                 wdos.append(wdo)
@@ -721,7 +743,7 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
     width = math.sqrt(area * aspect)
     depth = area / width
     footprint = Polygon([(0, 0), (width, 0), (width, depth), (0, depth)])
-    cells = _split_cells(rng, footprint, n_cells)
+    cells = _split_cells(rng, footprint, n_cells, options.twin_share)
     if len(cells) < n_cells:
         return None
     # L and T shapes: merge neighbours that share only part of an edge
@@ -739,7 +761,8 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
         cells = [c for k, c in enumerate(cells) if k not in (i, j)] + [union]
     if len(cells) != n_rooms:
         # merges failed: split again to reach the room count
-        cells = _split_cells(rng, unary_union(cells), n_rooms) if len(cells) < n_rooms else cells
+        if len(cells) < n_rooms:
+            cells = _split_cells(rng, unary_union(cells), n_rooms, options.twin_share)
         if len(cells) != n_rooms:
             return None
     if rng.random() < 0.3:
@@ -782,7 +805,7 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
         rooms.append(room)
 
     occupancy = _Occupancy()
-    wdos = _connect(rng, rooms, thickness, occupancy)
+    wdos = _connect(rng, rooms, thickness, occupancy, options.door_width_m)
     if not wdos and n_rooms > 1:
         return None
     front = _exterior_door(rng, rooms, footprint, thickness, occupancy)
