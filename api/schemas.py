@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import json
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field, HttpUrl
@@ -10,7 +11,7 @@ from pydantic import BaseModel, Field, HttpUrl
 from api.core.config import Settings
 from api.db import Job
 from pipeline.export import OUTPUT_FILES
-from worker.flow import STAGES
+from worker.flow import STAGES, job_paths
 
 
 def iso(value: dt.datetime | None) -> str | None:
@@ -73,6 +74,14 @@ def job_view(job: Job, settings: Settings) -> dict[str, Any]:
         # e.g. verify's wall_seconds (first chunk start to join) and its number of chunks
         extra = {k: v for k, v in timings.get(stage, {}).items() if k not in ("seconds", "count")}
         stages[stage].update(extra)
+    quality = None
+    if job.state == "succeeded" and job.files_removed_at is None:
+        # the floorplan's quality verdict, from the job's report (pipeline/quality.py)
+        try:
+            report = json.loads((job_paths(settings, job.id).out / "report.json").read_bytes())
+            quality = report.get("quality")
+        except (OSError, ValueError):
+            quality = None
     error = None
     if job.error_code:
         error = {"code": job.error_code, "message": job.error_message, "stage": job.error_stage}
@@ -83,6 +92,7 @@ def job_view(job: Job, settings: Settings) -> dict[str, Any]:
         "progress": round(float(job.progress or 0.0), 4),
         "stages": stages,
         "error": error,
+        "quality": quality,
         "options": job.options,
         "upload": job.upload,
         "created_at": iso(job.created_at),

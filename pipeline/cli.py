@@ -59,6 +59,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
             verifier=args.verifier,
             model=args.model,
             threshold=args.threshold,
+            assembly=args.assembly,
             camera_height_m=args.camera_height_m,
             zind_layout=args.zind_layout,
         )
@@ -144,14 +145,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument("--model", help=fields["model"].description)
     rec.add_argument("--threshold", type=float, help=fields["threshold"].description)
+    rec.add_argument(
+        "--assembly",
+        choices=["floor", "threshold"],
+        default="floor",
+        help=fields["assembly"].description,
+    )
     rec.add_argument("--camera-height-m", type=float, help=fields["camera_height_m"].description)
     rec.add_argument("--resume", action="store_true", help="continue at the first unfinished stage")
     rec.add_argument(
         "--decisions",
         type=Path,
         help="an alignments.json of this run (e.g. OUT/alignments.json once annotated) whose "
-        "accept / reject decisions override the verifier; with --resume only the pose graph, "
-        "stitching and export run again",
+        "accept / reject decisions override the verifier; with --resume only the assembly, "
+        "the pose graph, stitching and export run again",
     )
     rec.add_argument("--quiet", action="store_true", help="no progress bars")
     rec.set_defaults(func=_reconstruct)

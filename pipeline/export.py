@@ -16,12 +16,14 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import __version__
 from pipeline import conventions as cv
+from pipeline.assemble import AssemblyResult
 from pipeline.data import Tour, TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.hypotheses import Hypotheses
 from pipeline.layout_model import LAYOUTS_DIR, document_bytes
 from pipeline.options import ReconstructOptions
 from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult
+from pipeline.quality import assess
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
 
@@ -406,6 +408,7 @@ def build_report(
     floorplan: Floorplan,
     timings: dict,
     options: ReconstructOptions,
+    assembly: AssemblyResult | None = None,
 ) -> dict:
     verify_seconds = timings.get("verify", {}).get("seconds", scored.seconds)
     report = {
@@ -433,12 +436,26 @@ def build_report(
             "error_before": round(poses.error_before, 6),
             "error_after": round(poses.error_after, 6),
         },
+        "assembly": None
+        if assembly is None
+        else {
+            "chosen_hypotheses": int(assembly.selected.sum()),
+            "objective": round(assembly.objective, 4),
+            "evidence": round(assembly.evidence, 4),
+            "door_conflicts": assembly.door_conflicts,
+            "candidate_clusters": assembly.clusters,
+            "refused_clashes": assembly.refused_clashes,
+            "seconds": round(assembly.seconds, 4),
+        },
         "components": [len(c) for c in poses.components],
         "rooms": len(floorplan.rooms),
         "floor_area_m2": {str(c): round(float(f.area), 3) for c, f in floorplan.floors.items()},
         "stages": dict(timings),
-        "warnings": list(tour.warnings),
+        "warnings": list(tour.warnings) + ([] if assembly is None else list(assembly.notes)),
     }
+    quality = assess(tour.layouts, poses, floorplan, scored.scores)
+    report["quality"] = quality.to_dict()
+    report["warnings"] += [f"quality {quality.verdict}: {w}" for w in quality.warnings]
     if tour.predicted_layouts:
         report["layout_files"] = f"{LAYOUTS_DIR}/<pano stem>.json"
         report["panos_without_room"] = sorted(
@@ -468,10 +485,11 @@ def write_outputs(
     floorplan: Floorplan,
     timings: dict,
     options: ReconstructOptions,
+    assembly: AssemblyResult | None = None,
 ) -> dict:
     """Write the four output files; returns the report."""
     out_dir = Path(out_dir)
-    report = build_report(tour, hypotheses, scored, poses, floorplan, timings, options)
+    report = build_report(tour, hypotheses, scored, poses, floorplan, timings, options, assembly)
     atomic_write_json(out_dir / "floorplan.geojson", floorplan_geojson(tour, poses, floorplan))
     atomic_write_json(out_dir / "alignments.json", alignments_json(hypotheses, scored, poses))
     ok, png = cv2.imencode(".png", draw_floorplan(tour, poses, floorplan))

@@ -34,6 +34,12 @@ class ReconstructOptions(BaseModel):
         description="Minimum verifier score for a pose-graph edge; default 0.93 (the paper's) "
         "for oracle, 0.9 for geometric, the model card's edge threshold for verifier=onnx.",
     )
+    assembly: Literal["floor", "threshold"] = Field(
+        "floor",
+        description="How the alignments are chosen: floor, the whole tour at once (verifier "
+        "evidence, free-space clashes, doors, cycles; see docs/assembly.md), or threshold, "
+        "each hypothesis scoring at least the threshold.",
+    )
     camera_height_m: float | None = Field(
         None,
         ge=0.3,

@@ -113,15 +113,19 @@ def pair_edges(
     scores: np.ndarray,
     threshold: float,
     decisions: np.ndarray | None = None,
+    selected: np.ndarray | None = None,
 ) -> list[PairEdge]:
     """One measurement per pano pair from its passing hypotheses (heaviest consistent cluster).
 
-    ``decisions`` (per hypothesis: ``ACCEPT``, ``REJECT`` or 0): accepted ones pass whatever
-    their score and their cluster wins its pair; rejected ones never pass."""
+    Passing: scoring at least ``threshold``, or, given ``selected`` (the ``assemble`` stage's
+    choice), exactly those. ``decisions`` (per hypothesis: ``ACCEPT``, ``REJECT`` or 0):
+    accepted ones pass whatever their score and their cluster wins its pair; rejected ones
+    never pass."""
     if decisions is None:
         decisions = np.zeros(len(scores), dtype=np.int8)
     accepted = decisions == ACCEPT
-    passing = np.flatnonzero(((scores >= threshold) | accepted) & (decisions != REJECT))
+    chosen = (scores >= threshold) if selected is None else selected
+    passing = np.flatnonzero((chosen | accepted) & (decisions != REJECT))
     by_pair: dict[tuple[int, int], list[int]] = defaultdict(list)
     for k in passing:
         by_pair[(int(hypotheses.pano_a[k]), int(hypotheses.pano_b[k]))].append(int(k))
@@ -342,12 +346,14 @@ def estimate_poses(
     progress: Callable[[float], None] | None = None,
     rooms: RoomShapes | None = None,
     decisions: np.ndarray | None = None,
+    selected: np.ndarray | None = None,
 ) -> PoseGraphResult:
     """Poses per component. With ``rooms`` (``RoomShapes.of`` the layouts, in pano_ids
     order) the initial forest refuses joins that put a wall through another pano's free floor.
-    ``decisions``: an annotator's word per hypothesis (see ``pair_edges``)."""
+    ``decisions``: an annotator's word per hypothesis; ``selected``: the hypotheses the
+    ``assemble`` stage chose, instead of the threshold (see ``pair_edges``)."""
     n = len(pano_ids)
-    edges = pair_edges(hypotheses, scores, threshold, decisions)
+    edges = pair_edges(hypotheses, scores, threshold, decisions, selected)
     refused = 0
     if rooms is not None:
         components, forest, refused = clash_free_groups(n, edges, rooms)

@@ -18,15 +18,17 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import bev, export, hypotheses, posegraph, stitch, verify
+from pipeline import assemble, bev, export, hypotheses, posegraph, stitch, verify
 from pipeline.data import TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
 
-STAGES = ("layout", "bev", "hypotheses", "verify", "posegraph", "stitch", "export")
-#: What an annotator's decisions change: the pose graph and every stage after it.
-RESOLVED_STAGES = STAGES[STAGES.index("posegraph") :]
+STAGES = (
+    "layout", "bev", "hypotheses", "verify", "assemble", "posegraph", "stitch", "export",
+)  # fmt: skip
+#: What an annotator's decisions change: the assembly and every stage after it.
+RESOLVED_STAGES = STAGES[STAGES.index("assemble") :]
 
 #: progress(stage, fraction of that stage done in [0, 1])
 Progress = Callable[[str, float], None]
@@ -84,6 +86,8 @@ def _stage_count(stage: str, value: Any) -> int:
         return len(value)
     if stage == "verify":
         return int(len(value.scores))
+    if stage == "assemble":
+        return 0 if value is None else int(value.selected.sum())
     if stage == "posegraph":
         return len(value.components)
     if stage == "stitch":
@@ -97,6 +101,7 @@ def _compute(
     workspace: Workspace,
     options: ReconstructOptions,
     progress: Progress,
+    assemble_settings: assemble.AssembleSettings | None = None,
 ) -> Any:
     def report(fraction: float) -> None:
         progress(stage, fraction)
@@ -123,16 +128,34 @@ def _compute(
             threshold=options.threshold,
             progress=report,
         )
+    decisions = workspace.load("decisions") if workspace.done("decisions") else None
+    if stage == "assemble":
+        if options.assembly == "threshold":
+            return None
+        return assemble.assemble(
+            tour.pano_ids,
+            workspace.load("hypotheses"),
+            workspace.load("verify").scores,
+            [tour.layouts[pid] for pid in tour.pano_ids],
+            settings=assemble_settings,
+            decisions=decisions,
+            progress=report,
+        )
     if stage == "posegraph":
         scored = workspace.load("verify")
+        assembly = workspace.load("assemble")
         return posegraph.estimate_poses(
             tour.pano_ids,
             workspace.load("hypotheses"),
             scored.scores,
             scored.threshold,
             progress=report,
-            rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids]),
-            decisions=workspace.load("decisions") if workspace.done("decisions") else None,
+            # the threshold's way: a clash-free forest of the passing hypotheses
+            rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids])
+            if assembly is None
+            else None,
+            decisions=decisions,
+            selected=None if assembly is None else assembly.selected,
         )
     if stage == "stitch":
         return stitch.stitch_floorplan(tour.layouts, workspace.load("posegraph"), progress=report)
@@ -146,6 +169,7 @@ def _compute(
             workspace.load("stitch"),
             timings=workspace.load("timings") if workspace.done("timings") else {},
             options=options,
+            assembly=workspace.load("assemble"),
         )
     raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
 
@@ -156,11 +180,13 @@ def run_stage(
     workspace: Workspace,
     options: ReconstructOptions,
     progress: Progress = _no_progress,
+    assemble_settings: assemble.AssembleSettings | None = None,
 ) -> StageResult:
-    """Run one stage from the outputs of the previous ones, and save its output."""
+    """Run one stage from the outputs of the previous ones, and save its output.
+    ``assemble_settings``: other search settings than the chosen ones (for benchmarks)."""
     start = time.perf_counter()
     progress(stage, 0.0)
-    value = _compute(stage, Path(tour_dir), workspace, options, progress)
+    value = _compute(stage, Path(tour_dir), workspace, options, progress, assemble_settings)
     seconds = time.perf_counter() - start
     result = StageResult(stage, seconds, _stage_count(stage, value))
     timings = workspace.load("timings") if workspace.done("timings") else {}
@@ -250,7 +276,7 @@ def reconstruct(
             "resume it with the same options, or run without --resume"
         )
     for stage in STAGES:
-        if stage == "posegraph" and decisions is not None:
+        if stage == "assemble" and decisions is not None:
             apply_decisions(
                 workspace, export.read_decisions(decisions, workspace.load("hypotheses"))
             )

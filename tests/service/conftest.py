@@ -448,6 +448,8 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
     assert job["state"] == "succeeded", job
     assert job["progress"] == 1.0 and job["error"] is None
     assert all(s["state"] == "done" and s["seconds"] is not None for s in job["stages"].values())
+    # the job record carries the floorplan's quality verdict
+    assert job["quality"]["verdict"] in ("good", "doubtful", "poor"), job["quality"]
     base = f"/v1/jobs/{job['id']}"
     pano_ids = sorted(p.stem for p in (tour / "panos").iterdir())
 

@@ -93,7 +93,8 @@ def test_progress_is_weighted_by_stage() -> None:
     assert flow.overall_progress({}) == 0.0
     assert flow.overall_progress({s: 1.0 for s in flow.STAGES}) == 1.0
     assert (
-        flow.overall_progress({"layout": 1.0, "bev": 1.0, "hypotheses": 1.0, "verify": 0.5}) == 0.55
+        flow.overall_progress({"layout": 1.0, "bev": 1.0, "hypotheses": 1.0, "verify": 0.5})
+        == 0.525
     )
 
 

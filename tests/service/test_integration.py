@@ -112,11 +112,11 @@ def test_annotator_decisions_re_solve_the_floorplan(stack: Service, synth_tour: 
     job = submit(stack, synth_tour, {"seed": 1, "layouts": "gt"})
     job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
     base = f"/v1/jobs/{job['id']}"
-    threshold = stack.client.get(f"{base}/report.json", headers=auth()).json()["threshold"]
     alignments = stack.client.get(f"{base}/alignments.json", headers=auth()).json()
-    used = [a for a in alignments if a["accepted"] or a["score"] >= threshold]
+    # the whole floor may use any alignment, whatever its score
+    used = alignments
     assert any(a["accepted"] for a in used)
-    # An annotator rejects every alignment that could be an edge: a re-solve joins nothing.
+    # An annotator rejects every alignment: a re-solve joins nothing.
     for item in used:
         answer = stack.client.patch(
             f"{base}/alignments/{item['id']}", json={"decision": "reject"}, headers=auth()

@@ -1,0 +1,634 @@
+"""Stage "assemble": the whole floor chooses its alignments, not each pair alone.
+
+Every hypothesis is a candidate. An *arrangement* places panos in groups (a pose per pano
+in its group's frame); its objective is
+
+    J(X) = sum over pano pairs (p, q) placed together of
+               E_pq(X)              evidence: the weights w(s_h) of the hypotheses of (p, q)
+                                    that agree with X (the pair's relative pose in X within
+                                    AGREE_ROTATION_RAD / AGREE_TRANSLATION_M of h's)
+             - DOOR_PENALTY * D_pq(X)   a door, opening or window of one that opens into the
+                                    other's room where that room has no door or opening
+                                    (a door leads to one room, through its own door)
+    subject to: no pair clashes (one pano's walls deep inside the other's free floor,
+    ``posegraph.RoomShapes.clash``).
+
+``w(s) = s - EVIDENCE_OFFSET``: an agreeing hypothesis the verifier thinks unlikely counts
+a little against X. So an arrangement is scored by all its pairs at once: a cycle of
+alignments that agree adds every one of its edges' evidence, a wrong alignment that puts
+a room where another pano's room already stands is refused, and a wrong one that agrees
+with nothing adds only its own score.
+
+The search is a beam search over merges of groups (BEAM_WIDTH arrangements kept, each
+expanded by its MERGES_PER_STATE best merges), from single panos. A merge's candidates are
+the pair clusters of hypotheses (those of one pano pair that agree, ``posegraph``'s
+tolerances); their order inside one step is the merge's gain in J plus a look-ahead,
+CYCLE_LOOKAHEAD times the evidence of the best third pano whose two alignments compose to
+the candidate (cycle consistency before that pano is placed). The search is deterministic
+(ties break by candidate index) and bounded: after ``time_budget_s`` the remaining merges
+are taken greedily. The chosen hypotheses (those agreeing with the final arrangement) are
+the pose graph's edges.
+
+An annotator's decisions override: a rejected hypothesis counts for nothing and is never
+chosen; an accepted one is merged first, whatever its score and the clash test.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from pipeline import conventions as cv
+from pipeline.data import RoomLayout
+from pipeline.hypotheses import Hypotheses
+from pipeline.posegraph import (
+    ACCEPT,
+    CLUSTER_ROTATION_RAD,
+    CLUSTER_TRANSLATION_M,
+    REJECT,
+    RoomShapes,
+)
+
+
+@dataclass(frozen=True)
+class AssembleSettings:
+    """The search and objective settings, chosen on synthetic validation floors
+    (``bench/floor_assembly.py --split val``)."""
+
+    evidence_offset: float = 0.5
+    #: "linear": w(s) = s - offset; "logit": the log-odds of s over those of the offset,
+    #: divided by 4 and clipped to [-1, 1]
+    evidence_kind: str = "logit"
+    agree_rotation_rad: float = float(np.deg2rad(8.0))
+    agree_translation_m: float = 0.5
+    door_penalty: float = 0.5
+    cycle_lookahead: float = 0.5
+    beam_width: int = 4
+    merges_per_state: int = 3
+    #: per state, merges evaluated (best own evidence and look-ahead first)
+    candidates_per_state: int = 60
+    #: join leftover groups where the floor leaves them exactly one place
+    complete: bool = True
+    #: door probe: how far beyond a wall the other room must be, and how near its own door
+    door_probe_m: float = 0.45
+    door_match_m: float = 0.6
+
+
+@dataclass
+class Cluster:
+    """Hypotheses of one pano pair that agree with each other."""
+
+    a: int
+    b: int
+    aTb: np.ndarray
+    members: np.ndarray
+    evidence: float
+    forced: bool
+
+
+@dataclass
+class Arrangement:
+    """Groups of panos, each pano's pose in its group's frame, and the objective's terms."""
+
+    group_of: np.ndarray  # (n,) group id (the id of one member)
+    poses: np.ndarray  # (n, 3)
+    evidence: float = 0.0
+    door_conflicts: int = 0
+    merges: list[int] = field(default_factory=list)  # cluster indices, in merge order
+
+    def objective(self, settings: AssembleSettings) -> float:
+        return self.evidence - settings.door_penalty * self.door_conflicts
+
+    def members(self, group: int) -> np.ndarray:
+        return np.flatnonzero(self.group_of == group)
+
+    def copy(self) -> Arrangement:
+        return Arrangement(
+            self.group_of.copy(),
+            self.poses.copy(),
+            self.evidence,
+            self.door_conflicts,
+            list(self.merges),
+        )
+
+
+@dataclass
+class AssemblyResult:
+    """What the stage chose: the hypotheses the pose graph uses, and why."""
+
+    selected: np.ndarray  # (n_hypotheses,) bool
+    groups: list[list[int]]  # pano indices per group
+    poses: np.ndarray  # (n, 3) in each group's frame
+    objective: float
+    evidence: float
+    door_conflicts: int
+    clusters: int
+    refused_clashes: int
+    completed: int  # groups joined at the one place the floor left them
+    seconds: float
+    greedy_after_s: float | None  # when the time bound cut the beam, None otherwise
+    notes: list[str] = field(default_factory=list)
+
+
+#: two panos' rooms this much alike (IoU) are one room: their views must agree on it
+ONE_ROOM_IOU = 0.5
+
+
+class _Doors:
+    """Per pano: its room, and each W/D/O's centre, the probe point beyond its wall and
+    its kind."""
+
+    def __init__(self, layouts: list[RoomLayout], probe_m: float):
+        self.centre, self.probe, self.passage, self.interior = [], [], [], []
+        self.room = []  # the room's shape
+        for layout in layouts:
+            starts = np.array([w.start for w in layout.wdos]).reshape(-1, 2)
+            ends = np.array([w.end for w in layout.wdos]).reshape(-1, 2)
+            direction = ends - starts
+            length = np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+            # the interior is on the left of start -> end: beyond the wall is on the right
+            outward = np.column_stack([direction[:, 1], -direction[:, 0]]) / length
+            centre = 0.5 * (starts + ends)
+            self.centre.append(centre)
+            self.probe.append(centre + probe_m * outward)
+            self.passage.append(np.array([w.kind != "window" for w in layout.wdos], dtype=bool))
+            shape = shapely.make_valid(shapely.Polygon(layout.polygon))
+            self.interior.append(shape.buffer(-0.1))
+            # simplified: the one-room test needs areas, not every column's vertex
+            self.room.append(shape.simplify(0.05))
+
+    def conflicts(self, p: int, q: int, pTq: np.ndarray, match_m: float) -> int:
+        """W/D/O of either that open into the other's room without a passage there."""
+        count = 0
+        for this, other, pose_ in ((p, q, pTq), (q, p, cv.inverse(pTq))):
+            if not len(self.probe[this]):
+                continue
+            # this pano's W/D/O in the other's frame
+            to_other = cv.inverse(pose_)
+            probe = cv.transform_points(to_other, self.probe[this])
+            inside = shapely.contains_xy(self.interior[other], probe[:, 0], probe[:, 1])
+            if not inside.any():
+                continue
+            centre = cv.transform_points(to_other, self.centre[this][inside])
+            passages = self.centre[other][self.passage[other]]
+            kinds = self.passage[this][inside]
+            if len(passages):
+                near = np.linalg.norm(centre[:, None] - passages[None], axis=2).min(1) < match_m
+            else:
+                near = np.zeros(len(centre), dtype=bool)
+            # a window into another room, or a door into its wall
+            count += int(np.sum(~kinds | ~near))
+        return count
+
+
+def evidence_weights(scores: np.ndarray, settings: AssembleSettings) -> np.ndarray:
+    """w(s) per hypothesis (see ``AssembleSettings.evidence_kind``)."""
+    if settings.evidence_kind == "linear":
+        return scores - settings.evidence_offset
+
+    def logit(x):
+        x = np.clip(x, 1e-3, 1 - 1e-3)
+        return np.log(x / (1 - x))
+
+    return np.clip((logit(scores) - logit(settings.evidence_offset)) / 4.0, -1.0, 1.0)
+
+
+def pair_clusters(
+    hypotheses: Hypotheses,
+    weights: np.ndarray,
+    forced: np.ndarray,
+    usable: np.ndarray,
+) -> list[Cluster]:
+    """Per pano pair, its hypotheses grouped by agreement (heaviest first, greedily)."""
+    order = np.lexsort((-weights, hypotheses.pano_b, hypotheses.pano_a))
+    order = order[usable[order]]
+    clusters: list[Cluster] = []
+    pairs = np.stack([hypotheses.pano_a[order], hypotheses.pano_b[order]], 1)
+    starts = np.flatnonzero(np.r_[True, np.any(pairs[1:] != pairs[:-1], axis=1)])
+    for start, end in zip(starts, np.r_[starts[1:], len(order)], strict=True):
+        members = order[start:end]
+        left = np.ones(len(members), dtype=bool)
+        poses = hypotheses.aTb[members]
+        while left.any():
+            seed = int(np.flatnonzero(left)[0])  # the heaviest left (members are sorted)
+            agree = (
+                left
+                & (np.abs(cv.wrap_angle(poses[:, 2] - poses[seed, 2])) < CLUSTER_ROTATION_RAD)
+                & (np.linalg.norm(poses[:, :2] - poses[seed, :2], axis=1) < CLUSTER_TRANSLATION_M)
+            )
+            chosen = members[agree]
+            left &= ~agree
+            clusters.append(
+                Cluster(
+                    int(hypotheses.pano_a[chosen[0]]),
+                    int(hypotheses.pano_b[chosen[0]]),
+                    hypotheses.aTb[members[seed]].copy(),
+                    chosen,
+                    float(weights[chosen].sum()),
+                    bool(forced[chosen].any()),
+                )
+            )
+    return clusters
+
+
+class _Evidence:
+    """E_pq for relative poses, vectorised over the hypotheses of many pairs at once."""
+
+    def __init__(
+        self, hypotheses: Hypotheses, weights: np.ndarray, usable: np.ndarray, n: int
+    ) -> None:
+        self.n = n
+        index = np.flatnonzero(usable)
+        keys = hypotheses.pano_a[index] * n + hypotheses.pano_b[index]
+        order = np.argsort(keys, kind="stable")
+        self.index, self.keys = index[order], keys[order]
+        self.poses = hypotheses.aTb[self.index]
+        self.weights = weights[self.index]
+
+    def pairs(self) -> set[tuple[int, int]]:
+        return {(int(k // self.n), int(k % self.n)) for k in np.unique(self.keys)}
+
+    def agreeing(
+        self, p: np.ndarray, q: np.ndarray, pTq: np.ndarray, settings: AssembleSettings
+    ) -> np.ndarray:
+        """Indices (into the hypotheses) of those of pairs (p[i], q[i]) that agree with q[i]
+        at pTq[i] in p[i]'s frame."""
+        p, q, pTq = np.atleast_1d(p), np.atleast_1d(q), np.asarray(pTq).reshape(-1, 3)
+        flip = p > q
+        first, second = np.where(flip, q, p), np.where(flip, p, q)
+        relative = np.where(flip[:, None], cv.inverse(pTq), pTq)
+        keys = first * self.n + second
+        lo = np.searchsorted(self.keys, keys, "left")
+        counts = np.searchsorted(self.keys, keys, "right") - lo
+        if not counts.sum():
+            return np.zeros(0, dtype=int)
+        pair = np.repeat(np.arange(len(keys)), counts)
+        rows = lo[pair] + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        gap = self.poses[rows] - relative[pair]
+        agree = (np.abs(cv.wrap_angle(gap[:, 2])) < settings.agree_rotation_rad) & (
+            np.hypot(gap[:, 0], gap[:, 1]) < settings.agree_translation_m
+        )
+        return rows[agree]
+
+    def of(self, p, q, pTq, settings: AssembleSettings) -> float:
+        """Total weight of the agreeing hypotheses."""
+        return float(self.weights[self.agreeing(p, q, pTq, settings)].sum())
+
+    def per_pair(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
+        """Total weight of the agreeing hypotheses of each pair (p[i], q[i])."""
+        p, q = np.asarray(p), np.asarray(q)
+        pTq = np.asarray(pTq).reshape(-1, 3)
+        return np.array([self.of(p[i], q[i], pTq[i], settings) for i in range(len(p))], dtype=float)
+
+
+def _cycle_lookahead(clusters: list[Cluster], n: int, settings: AssembleSettings) -> np.ndarray:
+    """Per cluster a-b: the best min(evidence) over third panos c whose clusters a-c and
+    c-b compose to it (vectorised over every two-step path)."""
+    if not clusters:
+        return np.zeros(0)
+    evidence = np.array([c.evidence for c in clusters])
+    a = np.array([c.a for c in clusters])
+    b = np.array([c.b for c in clusters])
+    poses = np.array([c.aTb for c in clusters])
+    # directed edges: every cluster both ways
+    src = np.r_[a, b]
+    dst = np.r_[b, a]
+    pose = np.r_[poses, cv.inverse(poses)]
+    weight = np.r_[evidence, evidence]
+    order = np.argsort(dst, kind="stable")  # first legs, grouped by their end
+    first_by_end = np.split(order, np.searchsorted(dst[order], np.arange(1, n)))
+    order = np.argsort(src, kind="stable")  # second legs, grouped by their start
+    second_by_start = np.split(order, np.searchsorted(src[order], np.arange(1, n)))
+    keys, composed, path_weight = [], [], []
+    for middle in range(n):
+        first, second = first_by_end[middle], second_by_start[middle]
+        if not len(first) or not len(second):
+            continue
+        i, j = np.meshgrid(first, second, indexing="ij")
+        i, j = i.ravel(), j.ravel()
+        keep = src[i] < dst[j]  # a path a -> c -> b with a < b (clusters are stored a < b)
+        i, j = i[keep], j[keep]
+        keys.append(src[i] * n + dst[j])
+        composed.append(cv.compose(pose[i], pose[j]))
+        path_weight.append(np.minimum(weight[i], weight[j]))
+    support = np.zeros(len(clusters))
+    if not keys:
+        return support
+    keys_all = np.concatenate(keys)
+    composed_all = np.concatenate(composed)
+    weight_all = np.concatenate(path_weight)
+    order = np.argsort(keys_all, kind="stable")
+    keys_all, composed_all, weight_all = keys_all[order], composed_all[order], weight_all[order]
+    cluster_keys = a * n + b
+    lo = np.searchsorted(keys_all, cluster_keys, "left")
+    hi = np.searchsorted(keys_all, cluster_keys, "right")
+    for k in np.flatnonzero(hi > lo):
+        paths = slice(lo[k], hi[k])
+        gap = composed_all[paths] - poses[k]
+        agree = (np.abs(cv.wrap_angle(gap[:, 2])) < settings.agree_rotation_rad) & (
+            np.hypot(gap[:, 0], gap[:, 1]) < settings.agree_translation_m
+        )
+        if agree.any():
+            support[k] = float(weight_all[paths][agree].max())
+    return support
+
+
+class Assembler:
+    """The objective's pieces for one tour, and the search over arrangements."""
+
+    def __init__(
+        self,
+        n: int,
+        hypotheses: Hypotheses,
+        scores: np.ndarray,
+        layouts: list[RoomLayout],
+        settings: AssembleSettings,
+        decisions: np.ndarray | None = None,
+    ) -> None:
+        self.n = n
+        self.settings = settings
+        decisions = np.zeros(len(scores), np.int8) if decisions is None else decisions
+        self.forced = decisions == ACCEPT
+        usable = decisions != REJECT
+        self.weights = evidence_weights(np.where(self.forced, 1.0, scores), settings)
+        self.evidence = _Evidence(hypotheses, self.weights, usable, n)
+        self.clusters = pair_clusters(hypotheses, self.weights, self.forced, usable)
+        self.cluster_a = np.array([c.a for c in self.clusters], dtype=int)
+        self.cluster_b = np.array([c.b for c in self.clusters], dtype=int)
+        evidence = np.array([c.evidence for c in self.clusters])
+        forced = np.array([c.forced for c in self.clusters], dtype=bool)
+        #: the search's candidates: clusters whose own evidence is for the merge
+        self.candidates = np.flatnonzero((evidence > 0) | forced)
+        self.candidate_forced = forced[self.candidates]
+        self.lookahead = np.zeros(len(self.clusters))
+        positive = [self.clusters[k] for k in self.candidates]
+        self.lookahead[self.candidates] = _cycle_lookahead(positive, n, settings)
+        static = (
+            evidence[self.candidates] + settings.cycle_lookahead * self.lookahead[self.candidates]
+        )
+        order = np.lexsort((self.candidates, -static))
+        self.candidates = self.candidates[order]
+        self.candidate_forced = self.candidate_forced[order]
+        self.shapes = RoomShapes.of(layouts)
+        self.doors = _Doors(layouts, settings.door_probe_m)
+        self.has_pair = np.zeros((n, n), dtype=bool)
+        for p, q in self.evidence.pairs():
+            self.has_pair[p, q] = self.has_pair[q, p] = True
+        self.refused = 0
+        self.completed = 0  # groups joined because the floor left them one place
+        self._pair_cache: dict[tuple, tuple[bool, int, bool]] = {}
+        self._merge_cache: dict[tuple, tuple | None] = {}
+
+    def _pair(self, p: int, q: int, pTq: np.ndarray) -> tuple[bool, int, bool]:
+        """(clash, door conflicts, one room) of q at ``pTq`` in p's frame (memoised).
+        One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
+        key = (p, q, np.round(pTq, 3).tobytes())
+        cached = self._pair_cache.get(key)
+        if cached is None:
+            clash = self.shapes.clash(p, q, pTq)
+            doors = 0 if clash else self.doors.conflicts(p, q, pTq, self.settings.door_match_m)
+            one_room = False
+            if not clash:
+                room_p, room_q = self.doors.room[p], self.doors.room[q]
+                c, s_ = np.cos(pTq[2]), np.sin(pTq[2])
+                placed_q = shapely.transform(
+                    room_q, lambda xy: xy @ np.array([[c, s_], [-s_, c]]) + pTq[:2]
+                )
+                inter = room_p.intersection(placed_q).area
+                union = room_p.area + room_q.area - inter
+                one_room = union > 0 and inter / union >= ONE_ROOM_IOU
+            cached = (clash, doors, one_room)
+            self._pair_cache[key] = cached
+        return cached
+
+    def merge_gain(self, state: Arrangement, k: int) -> tuple | None:
+        """(gain in J, evidence, door conflicts, B's members, their moved poses) of merging
+        along cluster k, or None where the merge clashes (memoised per pair of groups)."""
+        cluster = self.clusters[k]
+        ga, gb = state.group_of[cluster.a], state.group_of[cluster.b]
+        A, B = state.members(ga), state.members(gb)
+        key = (k, A.tobytes(), B.tobytes(), state.poses[A].round(4).tobytes(),
+               state.poses[B].round(4).tobytes())  # fmt: skip
+        if key in self._merge_cache:
+            return self._merge_cache[key]
+        T = cv.compose(
+            cv.compose(state.poses[cluster.a], cluster.aTb), cv.inverse(state.poses[cluster.b])
+        )
+        moved = cv.compose(T[None], state.poses[B])
+        # every pair across the two groups: relative poses at once
+        relative = cv.between(state.poses[A][:, None], moved[None, :])
+        distance = np.hypot(relative[..., 0], relative[..., 1])
+        near = distance < self.shapes.radius[A][:, None] + self.shapes.radius[B][None, :]
+        self._merge_cache[key] = None
+        doors = 0
+        stacked = []  # pairs whose rooms would be one room: their views must agree on it
+        for i, j in zip(*np.nonzero(near), strict=True):
+            clash, d, one_room = self._pair(int(A[i]), int(B[j]), relative[i, j])
+            if clash and not cluster.forced:
+                return None
+            doors += d
+            if one_room:
+                stacked.append((i, j))
+        if stacked and not cluster.forced:
+            i, j = np.array(stacked).T
+            support = self.evidence.per_pair(A[i], B[j], relative[i, j], self.settings)
+            if (support <= 0).any():
+                return None  # a pano standing in another's room with no view agreeing
+        i, j = np.nonzero(self.has_pair[np.ix_(A, B)])
+        evidence = self.evidence.of(A[i], B[j], relative[i, j], self.settings)
+        gain = evidence - self.settings.door_penalty * doors
+        result = (gain, evidence, doors, B, moved)
+        self._merge_cache[key] = result
+        return result
+
+    def _expand(
+        self, state: Arrangement, limit: int, deadline: float, positive_only: bool = True
+    ) -> list:
+        """The best ``limit`` merges of a state: (priority, cluster, merge result). Past
+        ``deadline`` only the first merge found with a positive gain."""
+        candidates = self.candidates
+        apart = (
+            state.group_of[self.cluster_a[candidates]] != state.group_of[self.cluster_b[candidates]]
+        )
+        forced = apart & self.candidate_forced
+        candidates = candidates[forced if forced.any() else apart]
+        options = []
+        best_per_join: dict[tuple, float] = {}
+        evaluated = 0
+        for k in candidates:
+            if evaluated >= self.settings.candidates_per_state:
+                break
+            if options and time.perf_counter() > deadline:
+                break
+            result = self.merge_gain(state, int(k))
+            if result is None:
+                self.refused += 1
+                continue
+            evaluated += 1
+            gain = result[0]
+            if positive_only and gain <= 0 and not self.clusters[k].forced:
+                continue
+            priority = gain + self.settings.cycle_lookahead * self.lookahead[k]
+            if forced.any():
+                priority += 1e6
+            c = self.clusters[k]
+            join = (
+                int(state.group_of[c.a]),
+                int(state.group_of[c.b]),
+                np.round(result[4][0], 1).tobytes(),
+            )
+            if best_per_join.get(join, -np.inf) >= priority:
+                continue  # the same merge through another cluster
+            best_per_join[join] = priority
+            options.append((priority, int(k), result))
+        options.sort(key=lambda o: (-o[0], o[1]))
+        return options[:limit]
+
+    def search(
+        self, time_budget_s: float, progress: Callable[[float], None] | None = None
+    ) -> tuple[Arrangement, float | None]:
+        start = time.perf_counter()
+        beam = [Arrangement(np.arange(self.n), np.zeros((self.n, 3)))]
+        greedy_after = None
+        step = 0
+        while True:
+            width = self.settings.beam_width
+            per_state = self.settings.merges_per_state
+            elapsed = time.perf_counter() - start
+            if elapsed > time_budget_s:
+                greedy_after = greedy_after if greedy_after is not None else elapsed
+                width, per_state = 1, 1
+            children = []
+            for state in beam[:width]:
+                for priority, k, result in self._expand(state, per_state, start + time_budget_s):
+                    child = self.merged(state, k, result)
+                    children.append((child.objective(self.settings), priority, k, child))
+            if not children:
+                break
+            children.sort(key=lambda c: (-c[0], -c[1], c[2]))
+            unique, seen = [], set()
+            for _, _, _, child in children:  # an arrangement reached twice counts once
+                key = (child.group_of.tobytes(), np.round(child.poses, 1).tobytes())
+                if key not in seen:
+                    seen.add(key)
+                    unique.append(child)
+            beam = unique[:width]
+            step += 1
+            if progress is not None:
+                progress(min(step / max(self.n - 1, 1), 0.99))
+        best = max(beam, key=lambda s: (s.objective(self.settings), -len(s.merges)))
+        return best, greedy_after
+
+    def complete(self, state: Arrangement, deadline: float) -> Arrangement:
+        """Join to the largest group the groups that the evidence left apart but the floor
+        leaves one place.
+
+        Every cluster between the largest group and another (whatever its score) proposes
+        a placement of the other; those that clash, or open a door or window into a wall,
+        are out. Where exactly one placement is left, the group is joined there (the most
+        evident first; then the search looks again). Stops at ``deadline``."""
+        while time.perf_counter() < deadline:
+            groups, sizes = np.unique(state.group_of, return_counts=True)
+            main = int(groups[np.argmax(sizes)])
+            in_main_a = state.group_of[self.cluster_a] == main
+            in_main_b = state.group_of[self.cluster_b] == main
+            proposals: dict[int, dict[bytes, tuple[float, int, tuple]]] = {}
+            for k in np.flatnonzero(in_main_a != in_main_b):
+                if time.perf_counter() > deadline:
+                    return state
+                result = self.merge_gain(state, int(k))
+                if result is None or result[2] > 0:
+                    continue
+                c = self.clusters[k]
+                other = int(state.group_of[c.b] if in_main_a[k] else state.group_of[c.a])
+                # the other group's place in the main frame, to a wall thickness and 10 deg
+                first = state.members(other)[0]
+                if in_main_a[k]:
+                    moved = result[4][0]
+                else:  # the main group was moved: invert that move for the other's place
+                    main_first = state.poses[state.members(main)[0]]
+                    moved = cv.compose(
+                        cv.compose(main_first, cv.inverse(result[4][0])), state.poses[first]
+                    )
+                place = np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
+                known = proposals.setdefault(other, {})
+                if place not in known or known[place][0] < result[1]:
+                    known[place] = (result[1], int(k), result)
+            unique = [next(iter(p.values())) for p in proposals.values() if len(p) == 1]
+            if not unique:
+                break
+            _, k, result = max(unique, key=lambda u: (u[0], -u[1]))
+            state = self.merged(state, k, result)
+            self.completed += 1
+        return state
+
+    def merged(self, state: Arrangement, k: int, result: tuple) -> Arrangement:
+        _, evidence, doors, B, moved = result
+        cluster = self.clusters[k]
+        new = state.copy()
+        new.poses[B] = moved
+        new.group_of[B] = state.group_of[cluster.a]
+        new.evidence += evidence
+        new.door_conflicts += doors
+        new.merges.append(k)
+        return new
+
+    def selected(self, state: Arrangement) -> np.ndarray:
+        """The hypotheses that agree with the arrangement (every pair placed together)."""
+        chosen = np.zeros(len(self.weights), dtype=bool)
+        p, q = np.nonzero(np.triu(self.has_pair, 1))
+        together = state.group_of[p] == state.group_of[q]
+        p, q = p[together], q[together]
+        rows = self.evidence.agreeing(
+            p, q, cv.between(state.poses[p], state.poses[q]), self.settings
+        )
+        rows = rows[self.evidence.weights[rows] > 0]
+        chosen[self.evidence.index[rows]] = True
+        for k in state.merges:  # the merges themselves are always edges
+            chosen[self.clusters[k].members] = True
+        return chosen
+
+
+def assemble(
+    pano_ids: list[str],
+    hypotheses: Hypotheses,
+    scores: np.ndarray,
+    layouts: list[RoomLayout],
+    settings: AssembleSettings | None = None,
+    decisions: np.ndarray | None = None,
+    time_budget_s: float = 2.0,
+    progress: Callable[[float], None] | None = None,
+) -> AssemblyResult:
+    """Choose the alignments for the whole tour (see the module's docstring)."""
+    start = time.perf_counter()
+    settings = settings or AssembleSettings()
+    n = len(pano_ids)
+    assembler = Assembler(n, hypotheses, scores, layouts, settings, decisions)
+    state, greedy_after = assembler.search(time_budget_s, progress)
+    if settings.complete:
+        state = assembler.complete(state, start + max(time_budget_s, 0.0) * 1.5)
+    groups = [state.members(g).tolist() for g in np.unique(state.group_of)]
+    notes = []
+    if greedy_after is not None:
+        notes.append(
+            f"assembly: the beam search reached its time bound ({time_budget_s:.1f} s) after "
+            f"{greedy_after:.1f} s; the rest of the floor was joined greedily"
+        )
+    return AssemblyResult(
+        selected=assembler.selected(state),
+        groups=groups,
+        poses=state.poses,
+        objective=state.objective(settings),
+        evidence=state.evidence,
+        door_conflicts=state.door_conflicts,
+        clusters=len(assembler.clusters),
+        refused_clashes=assembler.refused,
+        completed=assembler.completed,
+        seconds=time.perf_counter() - start,
+        greedy_after_s=greedy_after,
+        notes=notes,
+    )

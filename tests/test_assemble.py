@@ -1,0 +1,223 @@
+"""The whole-floor assembly: hand-made floors where the pairwise scores prefer a wrong
+alignment and the floor refutes it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline import conventions as cv
+from pipeline.assemble import AssembleSettings, assemble
+from pipeline.data import WDO, RoomLayout
+from pipeline.hypotheses import Hypotheses
+from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
+from pipeline.quality import Verdict, assess
+from pipeline.stitch import stitch_floorplan
+
+
+def _room(half_x: float, half_y: float, wdos: list[WDO] = ()) -> RoomLayout:
+    """A rectangular room centred on its pano."""
+    polygon = np.array([[-half_x, -half_y], [half_x, -half_y], [half_x, half_y], [-half_x, half_y]])
+    return RoomLayout("p", polygon, np.ones(4), list(wdos), 1.5, 2.6, "gt")
+
+
+def _hypotheses(pano_ids: list[str], edges: list[tuple[int, int, np.ndarray]]) -> Hypotheses:
+    n = len(edges)
+    return Hypotheses(
+        pano_ids,
+        np.array([e[0] for e in edges]),
+        np.array([e[1] for e in edges]),
+        np.array(["door"] * n),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.full(n, 180),
+        np.array([e[2] for e in edges]),
+        np.zeros(n),
+        np.full(n, 1.5),
+    )
+
+
+def _row_of_rooms(count: int, width: float = 4.0, wall: float = 0.2):
+    """Rooms side by side along x, a pano at each centre: their true poses."""
+    return np.array([cv.pose(k * (width + wall), 0.0, 0.0) for k in range(count)])
+
+
+def _placed_right(result, truth: np.ndarray, hypotheses: Hypotheses, members: list[int]):
+    """Do the chosen hypotheses place ``members`` as ``truth`` does (one group)?"""
+    group = next(g for g in result.groups if members[0] in g)
+    assert set(members) <= set(group)
+    poses = result.poses
+    for p in members:
+        expected = cv.between(truth[members[0]], truth[p])
+        found = cv.between(poses[members[0]], poses[p])
+        assert np.allclose(found, expected, atol=1e-6), (p, found, expected)
+
+
+def test_a_room_in_another_rooms_free_floor_is_refuted():
+    # Rooms a, b (4 m) and c (2.4 m) in a row. The best-scored hypothesis is wrong: it puts
+    # c inside a, its walls deep in a's free floor. a-b and b-c, scored lower, place c
+    # where it is.
+    pano_ids = ["a", "b", "c"]
+    truth = np.array([cv.pose(0, 0, 0), cv.pose(4.2, 0, 0), cv.pose(7.6, 0, 0)])
+    layouts = [_room(2.0, 1.5), _room(2.0, 1.5), _room(1.2, 1.5)]
+    right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    wrong = (0, 2, cv.pose(0.1, 0.0, 0.0))
+    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    scores = np.array([0.8, 0.8, 0.99])
+    result = assemble(pano_ids, hypotheses, scores, layouts)
+    assert result.selected.tolist() == [True, True, False]
+    _placed_right(result, truth, hypotheses, [0, 1, 2])
+
+
+def test_a_cycle_of_agreeing_alignments_beats_a_stronger_lone_one():
+    # Four rooms in a 2x2 block; every right alignment (four sides and both diagonals
+    # through the block's corner doors) scores 0.85. A wrong one, 0.95, puts d far away
+    # (clear of every room, so the clash test alone cannot refute it). The cycles agree.
+    pano_ids = ["a", "b", "c", "d"]
+    truth = np.array(
+        [cv.pose(0, 0, 0), cv.pose(4.2, 0, 0), cv.pose(0, 3.2, 0), cv.pose(4.2, 3.2, 0)]
+    )
+    layouts = [_room(2.0, 1.5) for _ in pano_ids]
+    pairs = [(0, 1), (0, 2), (1, 3), (2, 3), (0, 3), (1, 2)]
+    right = [(i, j, cv.between(truth[i], truth[j])) for i, j in pairs]
+    wrong = (0, 3, cv.pose(-9.0, 0.0, np.pi / 2))
+    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    scores = np.array([0.85] * len(right) + [0.95])
+    result = assemble(pano_ids, hypotheses, scores, layouts)
+    assert not result.selected[-1]
+    assert result.selected[:-1].all()
+    _placed_right(result, truth, hypotheses, [0, 1, 2, 3])
+    # the threshold's way keeps the wrong, stronger edge
+    threshold_way = estimate_poses(pano_ids, hypotheses, scores, threshold=0.9)
+    assert threshold_way.accepted[-1]
+
+
+def test_one_door_claimed_by_two_rooms():
+    # A hallway h with two doors; rooms r1 and r2 behind them. Each room's hypotheses fit
+    # both doors (one door width); the scores put both rooms behind door 1. Only one room
+    # fits there: the floor gives door 2 to the other.
+    pano_ids = ["h", "r1", "r2"]
+    truth = np.array([cv.pose(0, 0, 0), cv.pose(-2.0, 2.7, 0), cv.pose(2.3, 2.7, 0)])
+    layouts = [_room(4.5, 1.0), _room(2.0, 1.5), _room(2.0, 1.5)]
+    behind_door_1 = cv.between(truth[0], truth[1])
+    behind_door_2 = cv.between(truth[0], truth[2])
+    edges = [
+        (0, 1, behind_door_1),  # right
+        (0, 1, behind_door_2),  # wrong
+        (0, 2, behind_door_1),  # wrong, the best scored
+        (0, 2, behind_door_2),  # right
+    ]
+    hypotheses = _hypotheses(pano_ids, edges)
+    scores = np.array([0.9, 0.6, 0.95, 0.7])
+    result = assemble(pano_ids, hypotheses, scores, layouts)
+    assert len(result.groups) == 1
+    # one room per door, whichever the scores preferred
+    placed = {tuple(np.round(cv.between(result.poses[0], result.poses[k])[:2], 3)) for k in (1, 2)}
+    assert len(placed) == 2
+    assert result.selected.sum() == 2
+
+
+def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_room():
+    # Rooms a, b, c in a row. c's only alignment (to b) scores 0.3, below any threshold,
+    # and nothing contradicts it: the floor has one place for c, and c is placed there.
+    pano_ids = ["a", "b", "c"]
+    truth = _row_of_rooms(3)
+    layouts = [_room(2.0, 1.5) for _ in pano_ids]
+    edges = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    hypotheses = _hypotheses(pano_ids, edges)
+    scores = np.array([0.95, 0.3])
+    result = assemble(pano_ids, hypotheses, scores, layouts)
+    assert result.completed == 1 and len(result.groups) == 1
+    _placed_right(result, truth, hypotheses, [0, 1, 2])
+    # where the floor leaves c two places, c stays apart
+    edges.append((1, 2, cv.pose(0.0, 3.2, 0.0)))
+    scores = np.array([0.95, 0.3, 0.3])
+    apart = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
+    assert apart.completed == 0 and len(apart.groups) == 2
+
+
+def _random_floor(seed: int, n: int = 12):
+    rng = np.random.default_rng(seed)
+    truth = np.array([cv.pose(4.2 * (k % 4), 3.2 * (k // 4), 0.0) for k in range(n)])
+    edges, scores = [], []
+    for i in range(n):
+        for j in range(i + 1, n):
+            if np.hypot(*(truth[i][:2] - truth[j][:2])) < 5.5:
+                edges.append((i, j, cv.between(truth[i], truth[j])))
+                scores.append(rng.uniform(0.3, 1.0))
+            for _ in range(2):  # wrong ones everywhere
+                edges.append((i, j, cv.pose(*rng.uniform(-12, 12, 2), rng.uniform(-np.pi, np.pi))))
+                scores.append(rng.uniform(0.0, 0.9))
+    ids = [f"p{k}" for k in range(n)]
+    return ids, _hypotheses(ids, edges), np.array(scores), [_room(2.0, 1.5) for _ in ids]
+
+
+def test_the_search_is_deterministic():
+    ids, hypotheses, scores, layouts = _random_floor(3)
+    first = assemble(ids, hypotheses, scores, layouts)
+    second = assemble(ids, hypotheses, scores, layouts)
+    assert np.array_equal(first.selected, second.selected)
+    assert np.array_equal(first.poses, second.poses)
+    assert first.groups == second.groups
+
+
+def test_the_search_keeps_its_time_bound():
+    # With no time at all the beam gives way to greedy merges at once, and says so.
+    ids, hypotheses, scores, layouts = _random_floor(4)
+    result = assemble(ids, hypotheses, scores, layouts, time_budget_s=0.0)
+    assert result.greedy_after_s is not None and result.greedy_after_s < 0.5
+    assert "time bound" in result.notes[0]
+    assert result.selected.any()
+
+
+def test_an_annotators_accept_is_merged_first_and_a_reject_never():
+    pano_ids = ["a", "b", "c"]
+    truth = _row_of_rooms(3)
+    layouts = [_room(2.0, 1.5) for _ in pano_ids]
+    right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    wrong = (0, 2, cv.pose(0.1, 0.0, 0.0))
+    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    scores = np.array([0.8, 0.8, 0.99])
+    decisions = np.array([0, -1, ACCEPT], dtype=np.int8)
+    result = assemble(pano_ids, hypotheses, scores, layouts, decisions=decisions)
+    assert result.selected[2] and not result.selected[1]
+
+
+def test_settings_change_the_objective():
+    # A lone alignment the verifier doubts (0.4) is no evidence with the default offset
+    # (0.5): the two panos stay apart unless the floor leaves them one place.
+    pano_ids = ["a", "b"]
+    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(4.2, 0, 0)), (0, 1, cv.pose(0, 3.2, 0))])
+    layouts = [_room(2.0, 1.5), _room(2.0, 1.5)]
+    scores = np.array([0.4, 0.4])
+    assert len(assemble(pano_ids, hypotheses, scores, layouts).groups) == 2
+    lenient = AssembleSettings(evidence_offset=0.3)
+    assert len(assemble(pano_ids, hypotheses, scores, layouts, lenient).groups) == 1
+
+
+def _floorplan_of(layouts: list[RoomLayout], poses: np.ndarray):
+    ids = [f"p{k}" for k in range(len(layouts))]
+    placed = {pid: layout for pid, layout in zip(ids, layouts, strict=True)}
+    result = PoseGraphResult(
+        pano_ids=ids,
+        components=[ids],
+        wTi={pid: pose for pid, pose in zip(ids, poses, strict=True)},
+        component_of={pid: 0 for pid in ids},
+        accepted=np.zeros(0, bool),
+        edges=[],
+    )
+    return placed, result, stitch_floorplan(placed, result)
+
+
+def test_the_quality_verdict_flags_overlapping_rooms():
+    # interior on the left of start -> end: the window's outside is +y
+    window = WDO("window", np.array([2.0, 1.5]), np.array([1.0, 1.5]), 0.8, 2.0)
+    layouts = [_room(2.0, 1.5, [window]), _room(2.0, 1.5, [window])]
+    good = assess(*_floorplan_of(layouts, _row_of_rooms(2)), np.zeros(0))
+    assert good.verdict == Verdict.GOOD and good.overlap_m2 < 1e-6 and not good.warnings
+    # b shifted half a room onto a: they overlap, and a's window opens into b
+    overlapping = np.array([cv.pose(0, 0, 0), cv.pose(2.0, 1.0, 0)])
+    bad = assess(*_floorplan_of(layouts, overlapping), np.zeros(0))
+    assert bad.verdict == Verdict.POOR
+    assert bad.overlap_share > 0.1
+    assert bad.windows_into_rooms >= 1
+    assert any("overlap" in w for w in bad.warnings)
