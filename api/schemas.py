@@ -37,7 +37,7 @@ class RestartBody(BaseModel):
         False,
         description="Re-solve a succeeded job with the annotators' accept / reject decisions "
         "(PATCH /alignments/{id}): rejected alignments are never pose-graph edges, accepted "
-        "ones always are. Only the pose graph, stitching and export run again.",
+        "ones always are. Only the assembly, the pose graph, stitching and export run again.",
     )
 
 

@@ -6,27 +6,30 @@ in its group's frame); its objective is
     J(X) = sum over pano pairs (p, q) placed together of
                E_pq(X)              evidence: the weights w(s_h) of the hypotheses of (p, q)
                                     that agree with X (the pair's relative pose in X within
-                                    AGREE_ROTATION_RAD / AGREE_TRANSLATION_M of h's)
-             - DOOR_PENALTY * D_pq(X)   a door, opening or window of one that opens into the
+                                    ``agree_rotation_rad`` / ``agree_translation_m`` of h's)
+             - door_penalty * D_pq(X)   a door, opening or window of one that opens into the
                                     other's room where that room has no door or opening
                                     (a door leads to one room, through its own door)
     subject to: no pair clashes (one pano's walls deep inside the other's free floor,
-    ``posegraph.RoomShapes.clash``).
+    ``posegraph.RoomShapes.clash``), and two panos whose rooms would be one room
+    (IoU >= ONE_ROOM_IOU) have agreeing evidence.
 
-``w(s) = s - EVIDENCE_OFFSET``: an agreeing hypothesis the verifier thinks unlikely counts
-a little against X. So an arrangement is scored by all its pairs at once: a cycle of
-alignments that agree adds every one of its edges' evidence, a wrong alignment that puts
-a room where another pano's room already stands is refused, and a wrong one that agrees
-with nothing adds only its own score.
+``w(s)`` is the log-odds of s over those of ``evidence_offset``, divided by 4 and clipped
+to [-1, 1] (``evidence_weights``): an agreeing hypothesis the verifier doubts counts
+against X. So an arrangement is scored by all its pairs at once: a cycle of alignments
+that agree adds every one of its edges' evidence, a wrong alignment that puts a room where
+another pano's room already stands is refused, and a wrong one that agrees with nothing
+adds only its own weight.
 
-The search is a beam search over merges of groups (BEAM_WIDTH arrangements kept, each
-expanded by its MERGES_PER_STATE best merges), from single panos. A merge's candidates are
+The search is a beam search over merges of groups (``beam_width`` arrangements kept, each
+expanded by its ``merges_per_state`` best merges), from single panos. A merge's candidates are
 the pair clusters of hypotheses (those of one pano pair that agree, ``posegraph``'s
 tolerances); their order inside one step is the merge's gain in J plus a look-ahead,
-CYCLE_LOOKAHEAD times the evidence of the best third pano whose two alignments compose to
-the candidate (cycle consistency before that pano is placed). The search is deterministic
-(ties break by candidate index) and bounded: after ``time_budget_s`` the remaining merges
-are taken greedily. The chosen hypotheses (those agreeing with the final arrangement) are
+``cycle_lookahead`` times the evidence of the best third pano whose two alignments compose to
+the candidate (cycle consistency before that pano is placed). ``Assembler.complete`` then
+joins groups where the floor leaves them one place. The search is deterministic (ties
+break by candidate index) and bounded: after ``time_budget_s`` the remaining merges are
+taken greedily. The chosen hypotheses (those agreeing with the final arrangement) are
 the pose graph's edges.
 
 An annotator's decisions override: a rejected hypothesis counts for nothing and is never
@@ -53,6 +56,29 @@ from pipeline.posegraph import (
     RoomShapes,
 )
 
+#: beyond a wall: how far a door's or window's other side is probed, and how near a door of
+#: the other room must be to count as its other face
+DOOR_PROBE_M = 0.45
+DOOR_MATCH_M = 0.6
+#: a probe counts as inside a room this far from its walls
+INTERIOR_INSET_M = 0.1
+
+
+def wdo_probes(
+    layout: RoomLayout, probe_m: float = DOOR_PROBE_M
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per W/D/O of a layout, in its pano's frame: its centre, the point ``probe_m`` beyond
+    its wall, and whether it is a passage (door or opening, not a window)."""
+    starts = np.array([w.start for w in layout.wdos]).reshape(-1, 2)
+    ends = np.array([w.end for w in layout.wdos]).reshape(-1, 2)
+    direction = ends - starts
+    length = np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+    # the interior is on the left of start -> end: beyond the wall is on the right
+    outward = np.column_stack([direction[:, 1], -direction[:, 0]]) / length
+    centre = 0.5 * (starts + ends)
+    passage = np.array([w.kind != "window" for w in layout.wdos], dtype=bool)
+    return centre, centre + probe_m * outward, passage
+
 
 @dataclass(frozen=True)
 class AssembleSettings:
@@ -74,8 +100,8 @@ class AssembleSettings:
     #: join leftover groups where the floor leaves them exactly one place
     complete: bool = True
     #: door probe: how far beyond a wall the other room must be, and how near its own door
-    door_probe_m: float = 0.45
-    door_match_m: float = 0.6
+    door_probe_m: float = DOOR_PROBE_M
+    door_match_m: float = DOOR_MATCH_M
 
 
 @dataclass
@@ -146,18 +172,12 @@ class _Doors:
         self.centre, self.probe, self.passage, self.interior = [], [], [], []
         self.room = []  # the room's shape
         for layout in layouts:
-            starts = np.array([w.start for w in layout.wdos]).reshape(-1, 2)
-            ends = np.array([w.end for w in layout.wdos]).reshape(-1, 2)
-            direction = ends - starts
-            length = np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
-            # the interior is on the left of start -> end: beyond the wall is on the right
-            outward = np.column_stack([direction[:, 1], -direction[:, 0]]) / length
-            centre = 0.5 * (starts + ends)
+            centre, probe, passage = wdo_probes(layout, probe_m)
             self.centre.append(centre)
-            self.probe.append(centre + probe_m * outward)
-            self.passage.append(np.array([w.kind != "window" for w in layout.wdos], dtype=bool))
+            self.probe.append(probe)
+            self.passage.append(passage)
             shape = shapely.make_valid(shapely.Polygon(layout.polygon))
-            self.interior.append(shape.buffer(-0.1))
+            self.interior.append(shape.buffer(-INTERIOR_INSET_M))
             # simplified: the one-room test needs areas, not every column's vertex
             self.room.append(shape.simplify(0.05))
 
@@ -252,11 +272,11 @@ class _Evidence:
     def pairs(self) -> set[tuple[int, int]]:
         return {(int(k // self.n), int(k % self.n)) for k in np.unique(self.keys)}
 
-    def agreeing(
+    def _agreeing(
         self, p: np.ndarray, q: np.ndarray, pTq: np.ndarray, settings: AssembleSettings
-    ) -> np.ndarray:
-        """Indices (into the hypotheses) of those of pairs (p[i], q[i]) that agree with q[i]
-        at pTq[i] in p[i]'s frame."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (into this object's arrays) of the hypotheses of pairs (p[i], q[i]) that
+        agree with q[i] at pTq[i] in p[i]'s frame, and the i of each."""
         p, q, pTq = np.atleast_1d(p), np.atleast_1d(q), np.asarray(pTq).reshape(-1, 3)
         flip = p > q
         first, second = np.where(flip, q, p), np.where(flip, p, q)
@@ -265,14 +285,18 @@ class _Evidence:
         lo = np.searchsorted(self.keys, keys, "left")
         counts = np.searchsorted(self.keys, keys, "right") - lo
         if not counts.sum():
-            return np.zeros(0, dtype=int)
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
         pair = np.repeat(np.arange(len(keys)), counts)
         rows = lo[pair] + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
         gap = self.poses[rows] - relative[pair]
         agree = (np.abs(cv.wrap_angle(gap[:, 2])) < settings.agree_rotation_rad) & (
             np.hypot(gap[:, 0], gap[:, 1]) < settings.agree_translation_m
         )
-        return rows[agree]
+        return rows[agree], pair[agree]
+
+    def agreeing(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
+        """Rows of the agreeing hypotheses (see ``_agreeing``)."""
+        return self._agreeing(p, q, pTq, settings)[0]
 
     def of(self, p, q, pTq, settings: AssembleSettings) -> float:
         """Total weight of the agreeing hypotheses."""
@@ -280,9 +304,8 @@ class _Evidence:
 
     def per_pair(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
         """Total weight of the agreeing hypotheses of each pair (p[i], q[i])."""
-        p, q = np.asarray(p), np.asarray(q)
-        pTq = np.asarray(pTq).reshape(-1, 3)
-        return np.array([self.of(p[i], q[i], pTq[i], settings) for i in range(len(p))], dtype=float)
+        rows, pair = self._agreeing(p, q, pTq, settings)
+        return np.bincount(pair, weights=self.weights[rows], minlength=len(np.atleast_1d(p)))
 
 
 def _cycle_lookahead(clusters: list[Cluster], n: int, settings: AssembleSettings) -> np.ndarray:
@@ -394,10 +417,7 @@ class Assembler:
             one_room = False
             if not clash:
                 room_p, room_q = self.doors.room[p], self.doors.room[q]
-                c, s_ = np.cos(pTq[2]), np.sin(pTq[2])
-                placed_q = shapely.transform(
-                    room_q, lambda xy: xy @ np.array([[c, s_], [-s_, c]]) + pTq[:2]
-                )
+                placed_q = shapely.transform(room_q, lambda xy: cv.transform_points(pTq, xy))
                 inter = room_p.intersection(placed_q).area
                 union = room_p.area + room_q.area - inter
                 one_room = union > 0 and inter / union >= ONE_ROOM_IOU
@@ -445,9 +465,7 @@ class Assembler:
         self._merge_cache[key] = result
         return result
 
-    def _expand(
-        self, state: Arrangement, limit: int, deadline: float, positive_only: bool = True
-    ) -> list:
+    def _expand(self, state: Arrangement, limit: int, deadline: float) -> list:
         """The best ``limit`` merges of a state: (priority, cluster, merge result). Past
         ``deadline`` only the first merge found with a positive gain."""
         candidates = self.candidates
@@ -470,7 +488,7 @@ class Assembler:
                 continue
             evaluated += 1
             gain = result[0]
-            if positive_only and gain <= 0 and not self.clusters[k].forced:
+            if gain <= 0 and not self.clusters[k].forced:
                 continue
             priority = gain + self.settings.cycle_lookahead * self.lookahead[k]
             if forced.any():
@@ -546,13 +564,13 @@ class Assembler:
                 c = self.clusters[k]
                 other = int(state.group_of[c.b] if in_main_a[k] else state.group_of[c.a])
                 # the other group's place in the main frame, to a wall thickness and 10 deg
-                first = state.members(other)[0]
                 if in_main_a[k]:
                     moved = result[4][0]
                 else:  # the main group was moved: invert that move for the other's place
                     main_first = state.poses[state.members(main)[0]]
                     moved = cv.compose(
-                        cv.compose(main_first, cv.inverse(result[4][0])), state.poses[first]
+                        cv.compose(main_first, cv.inverse(result[4][0])),
+                        state.poses[state.members(other)[0]],
                     )
                 place = np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
                 known = proposals.setdefault(other, {})

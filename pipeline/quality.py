@@ -25,14 +25,10 @@ import numpy as np
 import shapely
 
 from pipeline import conventions as cv
+from pipeline.assemble import DOOR_MATCH_M, INTERIOR_INSET_M, wdo_probes
 from pipeline.data import RoomLayout
 from pipeline.posegraph import PoseGraphResult
 from pipeline.stitch import Floorplan
-
-#: beyond a wall: how far a door's or window's other side is probed, and how near a door of
-#: the other room must be to count as its other face
-PROBE_M = 0.45
-DOOR_MATCH_M = 0.6
 
 
 class Verdict(StrEnum):
@@ -88,40 +84,35 @@ def _wall_crossings(
 ) -> tuple[int, int]:
     """Windows into other rooms, and doors into other rooms' walls, over the placed panos."""
     windows = doors = 0
-    by_room: dict[int, list[str]] = {}
-    for pano, room in floorplan.room_of.items():
-        by_room.setdefault(room, []).append(pano)
     rooms = {r.room: r for r in floorplan.rooms}
-    interiors = {r.room: r.shape.buffer(-0.1) for r in floorplan.rooms}
-    # every door and opening of every placed pano, in its component's frame
-    passages: dict[int, np.ndarray] = {}
-    for room, panos in by_room.items():
-        points = [
-            cv.transform_points(poses.wTi[p], 0.5 * (w.start + w.end)[None])[0]
-            for p in panos
-            for w in layouts[p].wdos
-            if w.kind != "window"
-        ]
-        passages[room] = np.array(points).reshape(-1, 2)
+    interiors = {r.room: r.shape.buffer(-INTERIOR_INSET_M) for r in floorplan.rooms}
+    # per placed pano, its W/D/O centres and probes in its component's frame
+    probes = {}
+    for pano in floorplan.room_of:
+        centre, probe, passage = wdo_probes(layouts[pano])
+        wTi = poses.wTi[pano]
+        probes[pano] = (cv.transform_points(wTi, centre), cv.transform_points(wTi, probe), passage)
+    # every door and opening of every room
+    passages: dict[int, list[np.ndarray]] = {}
+    for pano, room in floorplan.room_of.items():
+        centre, _, passage = probes[pano]
+        passages.setdefault(room, []).append(centre[passage])
+    passage_centres = {room: np.concatenate(c) for room, c in passages.items()}
     for pano, room in floorplan.room_of.items():
         component = rooms[room].component
         others = [r for r in floorplan.rooms if r.component == component and r.room != room]
-        if not others or not layouts[pano].wdos:
+        centre, probe, passage = probes[pano]
+        if not others or not len(probe):
             continue
-        for wdo in layouts[pano].wdos:
-            direction = wdo.end - wdo.start
-            outward = np.array([direction[1], -direction[0]]) / max(np.hypot(*direction), 1e-9)
-            centre = 0.5 * (wdo.start + wdo.end)
-            probe = cv.transform_points(poses.wTi[pano], (centre + PROBE_M * outward)[None])[0]
-            world_centre = cv.transform_points(poses.wTi[pano], centre[None])[0]
+        for k in range(len(probe)):
             for other in others:
-                if not shapely.contains_xy(interiors[other.room], probe[0], probe[1]):
+                if not shapely.contains_xy(interiors[other.room], probe[k, 0], probe[k, 1]):
                     continue
-                if wdo.kind == "window":
+                if not passage[k]:
                     windows += 1
                 else:
-                    near = passages.get(other.room, np.zeros((0, 2)))
-                    if not len(near) or np.hypot(*(near - world_centre).T).min() > DOOR_MATCH_M:
+                    near = passage_centres.get(other.room, np.zeros((0, 2)))
+                    if not len(near) or np.hypot(*(near - centre[k]).T).min() > DOOR_MATCH_M:
                         doors += 1
                 break
     return windows, doors

@@ -128,7 +128,9 @@ def _compute(
             threshold=options.threshold,
             progress=report,
         )
-    decisions = workspace.load("decisions") if workspace.done("decisions") else None
+    decisions = None
+    if stage in ("assemble", "posegraph") and workspace.done("decisions"):
+        decisions = workspace.load("decisions")
     if stage == "assemble":
         if options.assembly == "threshold":
             return None

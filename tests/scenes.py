@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from pipeline import conventions as cv
+from pipeline.hypotheses import Hypotheses
 
 CAMERA_HEIGHT_M = 1.5
 CEILING_HEIGHT_M = 2.6
@@ -122,3 +123,26 @@ def write_tour(
     }
     (root / "zind_data.json").write_text(json.dumps(data))
     return root
+
+
+def hypotheses_from_edges(
+    pano_ids: list[str],
+    edges: list[tuple[int, int, np.ndarray]],
+    rotation_case: int = 0,
+    wdo_range_m: float = 1.0,
+) -> Hypotheses:
+    """One door hypothesis per (pano a, pano b, aTb) edge, for tests of the stages after
+    ``verify``."""
+    n = len(edges)
+    return Hypotheses(
+        pano_ids,
+        np.array([e[0] for e in edges]),
+        np.array([e[1] for e in edges]),
+        np.array(["door"] * n),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.full(n, rotation_case),
+        np.array([e[2] for e in edges]),
+        np.zeros(n),
+        np.full(n, wdo_range_m),
+    )

@@ -12,6 +12,7 @@ from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
 from pipeline.quality import Verdict, assess
 from pipeline.stitch import stitch_floorplan
+from tests.scenes import hypotheses_from_edges
 
 
 def _room(half_x: float, half_y: float, wdos: list[WDO] = ()) -> RoomLayout:
@@ -21,19 +22,8 @@ def _room(half_x: float, half_y: float, wdos: list[WDO] = ()) -> RoomLayout:
 
 
 def _hypotheses(pano_ids: list[str], edges: list[tuple[int, int, np.ndarray]]) -> Hypotheses:
-    n = len(edges)
-    return Hypotheses(
-        pano_ids,
-        np.array([e[0] for e in edges]),
-        np.array([e[1] for e in edges]),
-        np.array(["door"] * n),
-        np.zeros(n, int),
-        np.zeros(n, int),
-        np.full(n, 180),
-        np.array([e[2] for e in edges]),
-        np.zeros(n),
-        np.full(n, 1.5),
-    )
+    """Door hypotheses across a wall (rotation case 180), 1.5 m from the cameras."""
+    return hypotheses_from_edges(pano_ids, edges, rotation_case=180, wdo_range_m=1.5)
 
 
 def _row_of_rooms(count: int, width: float = 4.0, wall: float = 0.2):

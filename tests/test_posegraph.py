@@ -6,24 +6,8 @@ import numpy as np
 
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout
-from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, REJECT, RoomShapes, estimate_poses
-
-
-def _hypotheses(pano_ids, edges):
-    n = len(edges)
-    return Hypotheses(
-        pano_ids,
-        np.array([e[0] for e in edges]),
-        np.array([e[1] for e in edges]),
-        np.array(["door"] * n),
-        np.zeros(n, int),
-        np.zeros(n, int),
-        np.zeros(n, int),
-        np.array([e[2] for e in edges]),
-        np.zeros(n),
-        np.full(n, 1.0),
-    )
+from tests.scenes import hypotheses_from_edges
 
 
 def _aligned_errors(estimated: dict, truth: np.ndarray, pano_ids: list[str]):
@@ -49,7 +33,7 @@ def test_chain_with_loop_closures_and_one_outlier():
         edges.append((a, b, aTb + noise))
     outlier = (1, 4, cv.compose(cv.between(truth[1], truth[4]), cv.pose(1.5, -1.0, np.deg2rad(25))))
     edges.append(outlier)
-    hypotheses = _hypotheses(pano_ids, edges)
+    hypotheses = hypotheses_from_edges(pano_ids, edges)
     result = estimate_poses(pano_ids, hypotheses, np.ones(len(edges)), threshold=0.5)
 
     assert result.components == [pano_ids]
@@ -66,7 +50,9 @@ def test_components_largest_first_and_low_scores_ignored():
     pano_ids = ["a", "b", "c", "d", "e"]
     truth = np.array([cv.pose(i, 0, 0) for i in range(5)])
     edges = [(0, 1), (2, 3), (3, 4), (0, 4)]
-    hypotheses = _hypotheses(pano_ids, [(a, b, cv.between(truth[a], truth[b])) for a, b in edges])
+    hypotheses = hypotheses_from_edges(
+        pano_ids, [(a, b, cv.between(truth[a], truth[b])) for a, b in edges]
+    )
     scores = np.array([0.99, 0.99, 0.99, 0.2])  # the (a, e) edge is below the threshold
     result = estimate_poses(pano_ids, hypotheses, scores, threshold=0.93)
     assert result.components == [["c", "d", "e"], ["a", "b"]]
@@ -77,7 +63,7 @@ def test_components_largest_first_and_low_scores_ignored():
 
 def test_nothing_verified_leaves_every_pano_alone():
     pano_ids = ["a", "b", "c"]
-    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(1, 0, 0))])
+    hypotheses = hypotheses_from_edges(pano_ids, [(0, 1, cv.pose(1, 0, 0))])
     result = estimate_poses(pano_ids, hypotheses, np.array([0.1]), threshold=0.93)
     assert result.components == [["a"], ["b"], ["c"]]
     assert not result.accepted.any()
@@ -97,7 +83,7 @@ def test_a_join_that_puts_a_wall_through_free_floor_is_refused():
     layouts = [_square_room(3.0), _square_room(3.0), _square_room(2.0)]
     right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
     wrong = (0, 2, cv.pose(0.0, 0.0, 0.0))
-    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    hypotheses = hypotheses_from_edges(pano_ids, [*right, wrong])
     scores = np.array([0.9, 0.9, 0.99])
 
     blind = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5)
@@ -118,7 +104,7 @@ def test_rooms_side_by_side_do_not_clash():
     edge = (0, 1, cv.pose(6.2, 0.0, 0.0))
     result = estimate_poses(
         pano_ids,
-        _hypotheses(pano_ids, [edge]),
+        hypotheses_from_edges(pano_ids, [edge]),
         np.array([0.9]),
         threshold=0.5,
         rooms=RoomShapes.of([_square_room(3.0), _square_room(3.0)]),
@@ -135,7 +121,7 @@ def test_an_opening_is_no_wall():
     room_a = RoomLayout("a", polygon_a, np.ones(4), [], 1.45, 2.5, "gt")
     polygon_b = np.array([[1.5, -5.0], [3.0, -5.0], [3.0, 5.0], [1.5, 5.0]])
     opening = WDO("opening", np.array([1.5, 5.0]), np.array([1.5, -5.0]))
-    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(0.0, 0.0, 0.0))])
+    hypotheses = hypotheses_from_edges(pano_ids, [(0, 1, cv.pose(0.0, 0.0, 0.0))])
 
     def join(wdos: list) -> int:
         room_b = RoomLayout("b", polygon_b, np.ones(4), wdos, 1.45, 2.5, "gt")
@@ -159,7 +145,7 @@ def test_an_annotators_decisions_override_the_verifier():
     pano_ids = ["a", "b", "c"]
     truth = np.array([cv.pose(0, 0, 0), cv.pose(6.2, 0, 0), cv.pose(11.4, 0, 0)])
     right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
-    hypotheses = _hypotheses(pano_ids, [*right, (0, 2, cv.pose(0.0, 0.0, 0.0))])
+    hypotheses = hypotheses_from_edges(pano_ids, [*right, (0, 2, cv.pose(0.0, 0.0, 0.0))])
     scores = np.array([0.9, 0.1, 0.99])
 
     blind = estimate_poses(pano_ids, hypotheses, scores, threshold=0.5)
@@ -176,7 +162,7 @@ def test_an_annotators_decisions_override_the_verifier():
 def test_an_accepted_edge_is_kept_through_a_clash():
     # The annotator's word stands even where the clash test would refuse the join.
     pano_ids = ["a", "b"]
-    hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(0.5, 0.0, 0.0))])
+    hypotheses = hypotheses_from_edges(pano_ids, [(0, 1, cv.pose(0.5, 0.0, 0.0))])
     rooms = RoomShapes.of([_square_room(3.0), _square_room(2.0)])
     refused = estimate_poses(pano_ids, hypotheses, np.array([0.9]), threshold=0.5, rooms=rooms)
     assert refused.refused_clashes == 1 and refused.components == [["a"], ["b"]]
