@@ -184,11 +184,10 @@ class _Doors:
     def conflicts(self, p: int, q: int, pTq: np.ndarray, match_m: float) -> int:
         """W/D/O of either that open into the other's room without a passage there."""
         count = 0
-        for this, other, pose_ in ((p, q, pTq), (q, p, cv.inverse(pTq))):
+        # each pano's W/D/O into the other's frame: qTp for p's, pTq for q's
+        for this, other, to_other in ((p, q, cv.inverse(pTq)), (q, p, pTq)):
             if not len(self.probe[this]):
                 continue
-            # this pano's W/D/O in the other's frame
-            to_other = cv.inverse(pose_)
             probe = cv.transform_points(to_other, self.probe[this])
             inside = shapely.contains_xy(self.interior[other], probe[:, 0], probe[:, 1])
             if not inside.any():
@@ -403,26 +402,31 @@ class Assembler:
             self.has_pair[p, q] = self.has_pair[q, p] = True
         self.refused = 0
         self.completed = 0  # groups joined because the floor left them one place
-        self._pair_cache: dict[tuple, tuple[bool, int, bool]] = {}
+        self._clash_cache: dict[tuple, bool] = {}
+        self._contact_cache: dict[tuple, tuple[int, bool]] = {}
         self._merge_cache: dict[tuple, tuple | None] = {}
 
-    def _pair(self, p: int, q: int, pTq: np.ndarray) -> tuple[bool, int, bool]:
-        """(clash, door conflicts, one room) of q at ``pTq`` in p's frame (memoised).
-        One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
+    def _clash(self, p: int, q: int, pTq: np.ndarray) -> bool:
+        """``RoomShapes.clash`` of q at ``pTq`` in p's frame (memoised)."""
         key = (p, q, np.round(pTq, 3).tobytes())
-        cached = self._pair_cache.get(key)
+        cached = self._clash_cache.get(key)
         if cached is None:
-            clash = self.shapes.clash(p, q, pTq)
-            doors = 0 if clash else self.doors.conflicts(p, q, pTq, self.settings.door_match_m)
-            one_room = False
-            if not clash:
-                room_p, room_q = self.doors.room[p], self.doors.room[q]
-                placed_q = shapely.transform(room_q, lambda xy: cv.transform_points(pTq, xy))
-                inter = room_p.intersection(placed_q).area
-                union = room_p.area + room_q.area - inter
-                one_room = union > 0 and inter / union >= ONE_ROOM_IOU
-            cached = (clash, doors, one_room)
-            self._pair_cache[key] = cached
+            cached = self._clash_cache[key] = self.shapes.clash(p, q, pTq)
+        return cached
+
+    def _contact(self, p: int, q: int, pTq: np.ndarray) -> tuple[int, bool]:
+        """(door conflicts, one room) of q at ``pTq`` in p's frame, which do not clash
+        (memoised). One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
+        key = (p, q, np.round(pTq, 3).tobytes())
+        cached = self._contact_cache.get(key)
+        if cached is None:
+            doors = self.doors.conflicts(p, q, pTq, self.settings.door_match_m)
+            room_p, room_q = self.doors.room[p], self.doors.room[q]
+            placed_q = shapely.transform(room_q, lambda xy: cv.transform_points(pTq, xy))
+            inter = room_p.intersection(placed_q).area
+            union = room_p.area + room_q.area - inter
+            one_room = union > 0 and inter / union >= ONE_ROOM_IOU
+            cached = self._contact_cache[key] = (doors, one_room)
         return cached
 
     def merge_gain(self, state: Arrangement, k: int) -> tuple | None:
@@ -444,12 +448,17 @@ class Assembler:
         distance = np.hypot(relative[..., 0], relative[..., 1])
         near = distance < self.shapes.radius[A][:, None] + self.shapes.radius[B][None, :]
         self._merge_cache[key] = None
+        close = list(zip(*np.nonzero(near), strict=True))
+        if not cluster.forced:  # any clash refuses the merge: nothing else needs computing
+            for i, j in sorted(close, key=lambda ij: distance[ij]):  # nearest clash first
+                if self._clash(int(A[i]), int(B[j]), relative[i, j]):
+                    return None
         doors = 0
         stacked = []  # pairs whose rooms would be one room: their views must agree on it
-        for i, j in zip(*np.nonzero(near), strict=True):
-            clash, d, one_room = self._pair(int(A[i]), int(B[j]), relative[i, j])
-            if clash and not cluster.forced:
-                return None
+        for i, j in close:
+            if cluster.forced and self._clash(int(A[i]), int(B[j]), relative[i, j]):
+                continue  # an accepted merge keeps its clashes; they have no contact terms
+            d, one_room = self._contact(int(A[i]), int(B[j]), relative[i, j])
             doors += d
             if one_room:
                 stacked.append((i, j))
