@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -55,15 +55,17 @@ ZIND_LIKE_TWIN_SHARE = 0.4
 
 
 def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
-    """``options`` made as hard as a real home: 18-25 rooms (30 and more panos), closets and
-    hallways, every interior door one width, and twin rooms (cells cut exactly in half),
-    all drawn from the seed."""
+    """A copy of ``options`` as hard as a real home: 18-25 rooms (``rooms`` if given),
+    closets and hallways, every interior door one width, and twin rooms (cells cut
+    exactly in half), all drawn from the seed."""
     rng = np.random.default_rng([options.seed, 91])
     drawn_rooms = int(rng.integers(ZIND_LIKE_ROOMS[0], ZIND_LIKE_ROOMS[1] + 1))
-    options.rooms = rooms if rooms is not None else drawn_rooms
-    options.door_width_m = float(rng.choice(ZIND_LIKE_DOOR_WIDTHS_M))
-    options.twin_share = ZIND_LIKE_TWIN_SHARE
-    return options
+    return replace(
+        options,
+        rooms=rooms if rooms is not None else drawn_rooms,
+        door_width_m=float(rng.choice(ZIND_LIKE_DOOR_WIDTHS_M)),
+        twin_share=ZIND_LIKE_TWIN_SHARE,
+    )
 
 
 @dataclass
