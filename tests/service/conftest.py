@@ -57,6 +57,23 @@ def png_bytes(width: int = 1024, height: int = 512) -> bytes:
     return cv2.imencode(".png", image)[1].tobytes()
 
 
+def horizon_net_bytes(width: int = 1024) -> bytes:
+    """A HorizonNet-format prediction of a round room with one door, as the layout stage reads it."""
+    height = width // 2
+    prediction = {
+        "image_width": width,
+        "image_height": height,
+        "room_shape": {
+            "raw_predictions": {
+                "floor_boundary": [0.7 * height] * width,
+                "floor_boundary_uncertainty": [1.0] * width,
+            }
+        },
+        "wall_features": {"door": [[0.2, 0.25]], "window": [], "opening": []},
+    }
+    return json.dumps({"predictions": prediction}).encode()
+
+
 def decode_png(data: bytes) -> np.ndarray:
     assert data.startswith(b"\x89PNG"), data[:8]
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -395,11 +412,13 @@ def synth_tour() -> Iterator[Path]:
 
 
 # A floor big enough that its real verification takes seconds (for the cancel, progress,
-# SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier.
+# SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier, and
+# the threshold's way of choosing alignments (these tests are about the service; the floor's
+# assembly, seconds on this many panos, is tested on the small tours and in test_assemble).
 # 28 rooms: 14,350 hypotheses, verified in about 4 s on a 2.6 GHz 2-core Xeon (20 rooms gave
 # 7,658 in 2 s once the geometry features were batched: too short for these tests).
 BIG_TOUR = {"seed": 7, "rooms": 28, "panos_per_room": "2-3", "size": "512x256"}
-BIG_OPTIONS = {"verifier": "geometric"}
+BIG_OPTIONS = {"verifier": "geometric", "assembly": "threshold"}
 
 
 @pytest.fixture(scope="session")
