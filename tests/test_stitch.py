@@ -1,4 +1,4 @@
-"""Room grouping, most-confident contours and floor unions."""
+"""Room grouping, rooms as the union of their views, and floor unions."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from pipeline import conventions as cv
 from pipeline.data import RoomLayout
 from pipeline.posegraph import PoseGraphResult
-from pipeline.stitch import ray_contour_hits, stitch_floorplan
+from pipeline.stitch import stitch_floorplan
 
 
 def _square(centre, size, pano_id, wTi, confidence=1.0):
@@ -50,25 +50,24 @@ def test_two_panos_in_one_room_and_one_next_door():
     assert floorplan.floors[0].area == pytest.approx(25.0, rel=0.01)
 
 
-def test_most_confident_contour_wins_per_ray():
-    wTi = {"a": cv.pose(0, 0, 0), "b": cv.pose(0.5, 0, 0)}
-    # The same room seen twice: b's contour is 0.3 m too large and far less confident.
+def test_a_room_is_everything_its_panos_saw():
+    wTi = {"a": cv.pose(0, 0, 0), "b": cv.pose(0.5, 0, 0.7)}
+    # One 4 x 4 room; each pano's layout misses a different corner (furniture, occlusion),
+    # and b is far less confident: the floor either one saw is the room's.
+    a_world = np.array([[-2, -2], [2, -2], [2, 1], [1, 2], [-2, 2]], float)
+    b_world = np.array([[-2, -1], [-1, -2], [2, -2], [2, 2], [-2, 2]], float)
     layouts = {
-        "a": _square((0, 0), 4.0, "a", wTi["a"], confidence=0.9),
-        "b": _square((0, 0), 4.6, "b", wTi["b"], confidence=0.2),
-    }
+        "a": RoomLayout("a", cv.transform_points(cv.inverse(wTi["a"]), a_world),
+                        np.full(5, 0.9), [], 1.5, 2.5, "gt"),
+        "b": RoomLayout("b", cv.transform_points(cv.inverse(wTi["b"]), b_world),
+                        np.full(5, 0.2), [], 1.5, 2.5, "gt"),
+    }  # fmt: skip
     floorplan = stitch_floorplan(layouts, _poses(wTi, [["a", "b"]]))
     assert len(floorplan.rooms) == 1
-    assert floorplan.rooms[0].area_m2 == pytest.approx(16.0, rel=0.02)
+    assert floorplan.rooms[0].area_m2 == pytest.approx(16.0, rel=1e-6)
 
 
-def test_ray_hits_and_components_stay_apart():
-    contour = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-    distance, confidence = ray_contour_hits(
-        np.zeros(2), np.array([0.0, np.pi / 2]), contour, np.ones(4)
-    )
-    np.testing.assert_allclose(distance, [1.0, 1.0])
-    np.testing.assert_allclose(confidence, [1.0, 1.0])
+def test_components_stay_apart():
     wTi = {"a": cv.pose(0, 0, 0), "b": cv.pose(0, 0, 0)}
     layouts = {"a": _square((0, 0), 2, "a", wTi["a"]), "b": _square((0, 0), 3, "b", wTi["b"])}
     floorplan = stitch_floorplan(layouts, _poses(wTi, [["a"], ["b"]]))
