@@ -16,37 +16,19 @@ import stat
 import uuid
 import zipfile
 import zlib
-from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-
-import cv2
-import numpy as np
 
 from api.core.config import Settings
 from api.errors import ApiError
-from pipeline import files
+from pipeline import files, validate
+from pipeline.data import TourError
+from pipeline.tour import check_horizon_net_document, check_zind_document
+from pipeline.validate import ImageInfo
 
 PANO_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.(jpg|jpeg|png)$", re.IGNORECASE)
 LAYOUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}\.json$", re.IGNORECASE)
 JOB_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 ZIND_NAME = "zind_data.json"
-JPEG_MAGIC = b"\xff\xd8\xff"
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-@dataclass(frozen=True)
-class ImageInfo:
-    kind: str  # "jpeg" | "png"
-    width: int
-    height: int
-
-
-def sniff(data: bytes) -> str | None:
-    if data.startswith(JPEG_MAGIC):
-        return "jpeg"
-    if data.startswith(PNG_MAGIC):
-        return "png"
-    return None
 
 
 def check_pano_name(name: str) -> str:
@@ -61,37 +43,9 @@ def check_pano_name(name: str) -> str:
     return name
 
 
-# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they carry the size.
-_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-
-
-def image_size(data: bytes, kind: str) -> tuple[int, int] | None:
-    """(width, height) from the header alone, before anything is decoded."""
-    if kind == "png":
-        if len(data) < 24 or data[12:16] != b"IHDR":
-            return None
-        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in _SOF:
-            height = int.from_bytes(data[i + 5 : i + 7], "big")
-            width = int.from_bytes(data[i + 7 : i + 9], "big")
-            return width, height
-        if marker == 0xD8 or 0xD0 <= marker <= 0xD7 or marker == 0x01:
-            i += 2
-            continue
-        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
-    return None
-
-
 def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
-    """JPEG or PNG by content, within the size limits, and decodable."""
+    """Within the size limits, JPEG or PNG by content and by name, and a whole
+    equirectangular panorama (``pipeline.validate``, as the CLI checks it)."""
     if len(data) > settings.max_image_bytes:
         raise ApiError(
             413,
@@ -100,7 +54,7 @@ def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
             "per image (PANOPLAN_MAX_IMAGE_BYTES); re-encode it smaller",
             {"filename": name, "bytes": len(data), "limit": settings.max_image_bytes},
         )
-    kind = sniff(data)
+    kind = validate.sniff(data)
     if kind is None:
         raise ApiError(
             415,
@@ -116,37 +70,23 @@ def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
             f"{name}: the content is {kind.upper()} but the name ends .{suffix}; rename it",
             {"filename": name, "content": kind},
         )
-    size = image_size(data, kind)
-    if size is None or min(size) <= 0:
-        raise ApiError(
-            422,
-            "undecodable_image",
-            f"{name}: no valid {kind.upper()} header (image size not found); upload it again",
-            {"filename": name},
-        )
-    width, height = size
-    if width * height > settings.max_image_pixels:
+    try:
+        header = validate.panorama_header(data, name)
+    except validate.InputError as error:
+        raise ApiError(422, error.code, str(error), {"filename": name}) from None
+    if header.width * header.height > settings.max_image_pixels:
         raise ApiError(
             413,
             "image_too_large",
-            f"{name}: {width}x{height} is over the limit of {settings.max_image_pixels} pixels "
-            "per image (PANOPLAN_MAX_IMAGE_PIXELS); downscale it",
-            {"filename": name, "width": width, "height": height},
+            f"{name}: {header.width}x{header.height} is over the limit of "
+            f"{settings.max_image_pixels} pixels per image (PANOPLAN_MAX_IMAGE_PIXELS); "
+            "downscale it",
+            {"filename": name, "width": header.width, "height": header.height},
         )
-    # libjpeg decodes a truncated JPEG with a grey bottom and only a warning: look for its
-    # end-of-image marker first.
-    truncated = kind == "jpeg" and not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9"
-    # A JPEG is decoded at 1/8 scale: the whole compressed stream is still read, 10x faster.
-    flags = cv2.IMREAD_REDUCED_COLOR_8 if kind == "jpeg" else cv2.IMREAD_UNCHANGED
-    image = None if truncated else cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    if image is None or image.size == 0:
-        raise ApiError(
-            422,
-            "undecodable_image",
-            f"{name}: the {kind.upper()} data is damaged or truncated; upload it again",
-            {"filename": name},
-        )
-    return ImageInfo(kind, width, height)
+    try:
+        return validate.check_panorama(data, name)
+    except validate.InputError as error:
+        raise ApiError(422, error.code, str(error), {"filename": name}) from None
 
 
 def layout_target(name: str) -> str:
@@ -186,10 +126,13 @@ def check_layout(data: bytes, name: str, settings: Settings) -> str:
             f"{name}: not JSON ({error}); layouts are ZInD zind_data.json or HorizonNet JSON",
             {"filename": name},
         ) from None
-    if not isinstance(value, dict):
-        raise ApiError(
-            422, "invalid_layout", f"{name}: the JSON must be an object", {"filename": name}
-        )
+    try:
+        if target == ZIND_NAME:
+            check_zind_document(value, name)
+        else:
+            check_horizon_net_document(value, name)
+    except TourError as error:
+        raise ApiError(422, "invalid_layout", str(error), {"filename": name}) from None
     return target
 
 

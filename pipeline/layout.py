@@ -11,10 +11,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+import shapely
 from shapely.geometry import Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout, TourError
+from pipeline.validate import InputError, finite, number
 
 #: Metric 1-sigma of a boundary point's depth at which its confidence is 1/2.
 CONFIDENCE_SIGMA_M = 0.10
@@ -86,16 +88,31 @@ def room_layout_from_zind(
         vertices = np.asarray(layout["vertices"], dtype=np.float64).reshape(-1, 2)
     except (KeyError, TypeError, ValueError):
         raise TourError(f"{where}: missing or malformed 'vertices' (a list of [x, y])") from None
+    finite(vertices, where, "vertices")
     polygon = _clean_polygon(cv.zind_local_to_pano(vertices, unit_m), where)
     room = Polygon(polygon)
     if not room.is_valid:
+        reason = shapely.is_valid_reason(room)
+        # A ring that touches itself at a vertex is an annotation habit; edges that cross
+        # leave no inside to speak of.
+        if reason.startswith("Self-intersection"):
+            x, y = (float(v) for v in reason[reason.find("[") + 1 : -1].split())
+            raise InputError(
+                f"{where}: the room's edges cross each other at ({x:.2f}, {y:.2f}) m in the pano's "
+                "frame; a layout must be a simple polygon",
+                "invalid_layout",
+            )
         room = room.buffer(0)
     wdos: list[WDO] = []
     for kind, key in (("door", "doors"), ("window", "windows"), ("opening", "openings")):
         flat = layout.get(key, [])
         try:
-            triples = np.asarray(flat, dtype=np.float64).reshape(-1, 3, 2)
-        except ValueError:
+            triples = finite(
+                np.asarray(flat, dtype=np.float64).reshape(-1, 3, 2), where, f"'{key}'"
+            )
+        except (TypeError, ValueError) as error:
+            if isinstance(error, InputError):
+                raise
             raise TourError(
                 f"{where}: '{key}' must hold 3 points per object (two ends and [bottom, top])"
             ) from None
@@ -112,7 +129,11 @@ def room_layout_from_zind(
     distance = np.hypot(polygon[:, 0], polygon[:, 1])
     # Annotations: take one pixel of a 1024-wide pano as the angular uncertainty.
     confidence = boundary_confidence(distance, unit_m, np.full(len(polygon), np.pi / 512))
-    ceiling = float(record.get("ceiling_height", cv.DEFAULT_CEILING_HEIGHT_M / unit_m)) * unit_m
+    ceiling = unit_m * number(
+        record.get("ceiling_height", cv.DEFAULT_CEILING_HEIGHT_M / unit_m),
+        f"{path}: pano {pano_id}",
+        "ceiling_height",
+    )
     return RoomLayout(pano_id, polygon, confidence, wdos, unit_m, ceiling, "gt")
 
 

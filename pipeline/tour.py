@@ -24,9 +24,9 @@ from pipeline.layout import (
     room_layout_from_horizon_net_document,
     room_layout_from_zind,
 )
+from pipeline.validate import InputError, check_panorama, finite, number
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-MIN_IMAGE_SIZE = (512, 256)
 ZIND_LAYOUT_KEYS = ("layout_raw", "layout_visible", "layout_complete")
 LAYOUT_SOURCES = ("auto", "gt", "horizon_net", "model")
 HORIZON_NET_DIR = "horizon_net"
@@ -39,7 +39,7 @@ def resolve_layout_source(tour_dir: Path, layouts: str, zind: dict | None) -> st
         return layouts
     if zind is not None and any(
         isinstance(record, dict) and "layout_raw" in record
-        for _, _, record in _zind_panos(zind, tour_dir / "zind_data.json")
+        for _, _, record in zind_panos(zind, tour_dir / "zind_data.json")
     ):
         return "gt"
     hn_dir = tour_dir / HORIZON_NET_DIR
@@ -61,16 +61,11 @@ def list_panos(tour_dir: Path) -> list[Pano]:
         if path.stem in seen:
             raise TourError(f"{path}: same stem as {seen[path.stem].name}; pano ids must be unique")
         seen[path.stem] = path
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise TourError(f"{path}: cannot be decoded as an image; re-export it as JPEG or PNG")
-        height, width = image.shape[:2]
-        if width != 2 * height:
-            raise TourError(
-                f"{path}: {width}x{height} is not an equirectangular panorama; width must be twice the height"
-            )
-        if width < MIN_IMAGE_SIZE[0]:
-            raise TourError(f"{path}: {width}x{height} is too small; at least 512x256 is needed")
+        try:
+            info = check_panorama(path.read_bytes(), str(path))
+        except OSError as error:
+            raise TourError(f"{path}: cannot be read ({error.strerror})") from None
+        width, height = info.width, info.height
         panos.append(Pano(pano_id=path.stem, image_path=path, width=width, height=height))
     return panos
 
@@ -83,23 +78,50 @@ def read_image(pano: Pano) -> np.ndarray:
     return image
 
 
-def _zind_panos(data: dict, path: Path) -> list[tuple[str, str, dict]]:
+def zind_panos(data: object, path: Path) -> list[tuple[str, str, dict]]:
     """(floor, 'complete/partial', pano record) for every pano in a zind_data.json."""
-    try:
-        merger = data["merger"]
-    except (KeyError, TypeError):
-        raise TourError(f"{path}: no 'merger' object; is this a ZInD zind_data.json?") from None
+    merger = data.get("merger") if isinstance(data, dict) else None
+    if not isinstance(merger, dict):
+        raise TourError(f"{path}: no 'merger' object; is this a ZInD zind_data.json?")
     out = []
     for floor, rooms in merger.items():
-        for complete, partials in rooms.items():
-            for partial, panos in partials.items():
-                for pano_name, record in panos.items():
+        for complete, partials in _items(rooms, path, f"merger/{floor}"):
+            for partial, panos in _items(partials, path, f"merger/{floor}/{complete}"):
+                where = f"merger/{floor}/{complete}/{partial}"
+                for pano_name, record in _items(panos, path, where):
                     if not isinstance(record, dict) or "image_path" not in record:
                         raise TourError(
                             f"{path}: merger/{floor}/{complete}/{partial}/{pano_name} has no image_path"
                         )
                     out.append((floor, f"{complete}/{partial}", record))
     return out
+
+
+def _items(value: object, path: Path, where: str) -> list[tuple[str, object]]:
+    if not isinstance(value, dict):
+        raise TourError(f"{path}: {where} must be an object, got {type(value).__name__}")
+    return list(value.items())
+
+
+def zind_pose(record: dict, scale_m: float, path: Path, pano_id: str) -> tuple[np.ndarray, float]:
+    """A ZInD pano record's pose in the world (meters) and its local unit in meters."""
+    where = f"{path}: pano {pano_id}: floor_plan_transformation"
+    try:
+        transform = record["floor_plan_transformation"]
+        rotation = number(transform["rotation"], where, "rotation")
+        translation = finite(
+            np.asarray(transform["translation"], dtype=np.float64).reshape(2), where, "translation"
+        )
+        unit_m = number(transform["scale"], where, "scale") * scale_m
+    except (KeyError, TypeError, ValueError) as error:
+        if isinstance(error, InputError):
+            raise
+        raise TourError(
+            f"{where}: missing or malformed (rotation, translation [x, y] and scale)"
+        ) from None
+    if unit_m <= 0:
+        raise InputError(f"{where}: scale must be positive", "invalid_layout")
+    return cv.zind_pose_to_world(rotation, translation, scale_m), unit_m
 
 
 def read_zind(path: Path) -> dict:
@@ -110,32 +132,57 @@ def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth
     scales = data.get("scale_meters_per_coordinate") or {}
     wTi, complete, room_of, heights = {}, {}, {}, {}
     scale_m = None
-    for floor, room, record in _zind_panos(data, path):
+    for floor, room, record in zind_panos(data, path):
         pano_id = Path(record["image_path"]).stem
         if pano_id not in pano_ids:
             continue
         scale_m = scales.get(floor)
         if scale_m is None:
             raise TourError(f"{path}: scale_meters_per_coordinate has no entry for {floor}")
+        wTi[pano_id], unit_m = zind_pose(record, number(scale_m, str(path), "scale"), path, pano_id)
         try:
-            transform = record["floor_plan_transformation"]
-            wTi[pano_id] = cv.zind_pose_to_world(
-                transform["rotation"], transform["translation"], scale_m
-            )
-            unit_m = float(transform["scale"]) * scale_m
-            vertices = np.asarray(record["layout_complete"]["vertices"], dtype=np.float64).reshape(
-                -1, 2
-            )
+            vertices = np.asarray(record["layout_complete"]["vertices"], dtype=np.float64)
+            vertices = vertices.reshape(-1, 2)
         except (KeyError, TypeError, ValueError):
-            raise TourError(
-                f"{path}: pano {pano_id}: floor_plan_transformation or layout_complete is malformed"
-            ) from None
+            raise TourError(f"{path}: pano {pano_id}: layout_complete is malformed") from None
+        finite(vertices, f"{path}: pano {pano_id}: layout_complete", "vertices")
         complete[pano_id] = cv.transform_points(
             wTi[pano_id], cv.zind_local_to_pano(vertices, unit_m)
         )
         room_of[pano_id] = room
-        heights[pano_id] = unit_m * float(record.get("camera_height", 1.0))
+        heights[pano_id] = unit_m * number(
+            record.get("camera_height", 1.0), f"{path}: pano {pano_id}", "camera_height"
+        )
     return GroundTruth(wTi, complete, room_of, heights, float(scale_m or 1.0), path)
+
+
+def check_zind_document(document: object, name: str) -> int:
+    """Every pano record of a zind_data.json reads as the ``layout`` stage reads it (its
+    ``layout_raw`` and its pose, where it has them); returns how many panos it holds.
+    ``name`` names the file in messages."""
+    path = Path(name)
+    records = zind_panos(document, path)
+    scales = document.get("scale_meters_per_coordinate") or {}  # type: ignore[union-attr]
+    if not isinstance(scales, dict):
+        raise InputError(f"{name}: scale_meters_per_coordinate must be an object", "invalid_layout")
+    for floor, _, record in records:
+        pano_id = Path(str(record["image_path"])).stem
+        if "layout_raw" in record:
+            room_layout_from_zind(record, pano_id, "layout_raw", 1.0, path)
+        if "floor_plan_transformation" in record and scales.get(floor) is not None:
+            zind_pose(record, number(scales[floor], f"{name}: {floor}", "scale"), path, pano_id)
+    return len(records)
+
+
+def check_horizon_net_document(document: object, name: str) -> None:
+    """A HorizonNet-format prediction reads as the ``layout`` stage reads it; ``name``
+    (``<pano stem>.json``) names the file in messages."""
+    if not isinstance(document, dict):
+        raise InputError(f"{name}: the JSON must be an object", "invalid_layout")
+    room_layout_from_horizon_net_document(
+        document, Path(name), Path(name).stem, cv.DEFAULT_CAMERA_HEIGHT_M,
+        cv.DEFAULT_CEILING_HEIGHT_M,
+    )  # fmt: skip
 
 
 def choose_camera_height(
@@ -215,7 +262,7 @@ def load_tour(
     elif layouts == "gt":
         if zind is None:
             raise TourError(f"{zind_path}: missing; --layouts gt needs ZInD's zind_data.json")
-        for _, _, record in _zind_panos(zind, zind_path):
+        for _, _, record in zind_panos(zind, zind_path):
             pano_id = Path(record["image_path"]).stem
             if pano_id not in pano_ids:
                 warnings.append(f"{zind_path}: pano {pano_id} has no image in panos/; ignored")

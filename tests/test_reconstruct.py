@@ -154,7 +154,53 @@ def test_image_not_2_to_1(tour_dir, tmp_path, capsys):
 def test_image_cannot_be_decoded(tour_dir, tmp_path, capsys):
     path = tour_dir / "panos" / "floor_01_partial_room_02_pano_2.jpg"
     path.write_bytes(b"not a jpeg at all")
-    _expect_error(capsys, tour_dir, tmp_path / "out", path.name, "cannot be decoded")
+    _expect_error(capsys, tour_dir, tmp_path / "out", path.name, "neither JPEG nor PNG")
+
+
+def _first_zind_pano(zind: dict) -> dict:
+    floor = next(iter(zind["merger"].values()))
+    return next(iter(next(iter(next(iter(floor.values())).values())).values()))
+
+
+def _mutate_zind(tour_dir, change) -> None:
+    path = tour_dir / "zind_data.json"
+    zind = json.loads(path.read_text())
+    change(_first_zind_pano(zind))
+    path.write_text(json.dumps(zind))  # json writes NaN and Infinity as Python reads them
+
+
+def _swap_first_vertices(record: dict) -> None:
+    vertices = record["layout_raw"]["vertices"]
+    vertices[0], vertices[1] = vertices[1], vertices[0]
+
+
+@pytest.mark.parametrize(
+    ("change", "needles"),
+    [
+        (lambda r: r["layout_raw"]["vertices"][1].__setitem__(0, float("nan")),
+         ["layout_raw", "vertices must be finite"]),
+        (lambda r: r["floor_plan_transformation"]["translation"].__setitem__(0, float("inf")),
+         ["floor_plan_transformation", "translation must be finite"]),
+        (lambda r: r["floor_plan_transformation"].__setitem__("rotation", "north"),
+         ["floor_plan_transformation", "rotation must be a finite number"]),
+        (lambda r: r.__setitem__("camera_height", [1.5]), ["camera_height must be a finite"]),
+        (lambda r: r["layout_raw"]["doors"].__setitem__(0, [float("inf"), 0.0]),
+         ["'doors' must be finite"]),
+        (_swap_first_vertices, ["edges cross each other"]),
+    ],
+)  # fmt: skip
+def test_bad_numbers_and_polygons_in_zind_data(tour_dir, tmp_path, capsys, change, needles):
+    """NaN, infinity, wrong JSON types, crossing edges: exit 2 naming the file and pano."""
+    _mutate_zind(tour_dir, change)
+    pano = "floor_01_partial_room_01_pano_1"
+    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", pano, *needles)
+
+
+def test_truncated_jpeg_is_refused(tour_dir, tmp_path, capsys):
+    path = tour_dir / "panos" / "floor_01_partial_room_01_pano_1.jpg"
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * 0.6)])  # libjpeg would decode it with a warning
+    _expect_error(capsys, tour_dir, tmp_path / "out", path.name, "damaged or truncated")
 
 
 def test_pano_without_layout(tour_dir, tmp_path, capsys):

@@ -25,6 +25,7 @@ from tests.service.conftest import (
     KEYS,
     Database,
     auth,
+    horizon_net_bytes,
     jpeg_bytes,
     make_tour,
     png_bytes,
@@ -287,6 +288,41 @@ def test_deeply_nested_json_is_refused_naming_the_field(settings: Settings) -> N
     assert leftovers(settings) == []
 
 
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_nan_or_inf_in_a_layout_is_refused_at_upload(
+    settings: Settings, tmp_path: Path, value: float
+) -> None:
+    from tests.scenes import two_room_scene, write_tour
+
+    tour = write_tour(tmp_path / "scene", *two_room_scene())
+    zind = json.loads((tour / "zind_data.json").read_text())
+    floor = next(iter(zind["merger"].values()))
+    record = next(iter(next(iter(next(iter(floor.values())).values())).values()))
+    record["layout_raw"]["vertices"][2][1] = value
+    (tour / "zind_data.json").write_text(json.dumps(zind))
+    client = client_for(settings)
+    answer = client.post("/v1/jobs", files=tour_files(tour), headers=auth())
+    error = assert_error(answer, 422, "invalid_layout", "zind_data.json")
+    assert "finite" in error["message"] and str(tmp_path) not in error["message"]
+    assert leftovers(settings) == []
+    # the same in an incremental upload, and in a HorizonNet file
+    job = client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth()).json()
+    put = client.put(
+        f"/v1/jobs/{job['id']}/layouts/zind_data.json",
+        content=(tour / "zind_data.json").read_bytes(),
+        headers=auth(),
+    )
+    assert_error(put, 422, "invalid_layout", "vertices must be finite")
+    hn = json.loads(horizon_net_bytes())
+    hn["predictions"]["room_shape"]["raw_predictions"]["floor_boundary"][7] = value
+    put = client.put(
+        f"/v1/jobs/{job['id']}/layouts/a.json", content=json.dumps(hn).encode(), headers=auth()
+    )
+    assert_error(put, 422, "invalid_layout", "a.json: floor_boundary")
+    tour_dir = flow.job_paths(settings, job["id"]).tour
+    assert not [p for p in tour_dir.rglob("*") if p.is_file()]
+
+
 def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Path) -> None:
     tour = make_tour(tmp_path / "t", n=3)
     small = jpeg_bytes()
@@ -457,7 +493,13 @@ def test_incremental_upload(settings: Settings) -> None:
     assert_error(client.post(f"{base}/commit", headers=auth()), 422, "missing_layouts")
     layout = client.put(f"{base}/layouts/zind_data.json", content=b'{"merger": {}}', headers=auth())
     assert layout.status_code == 201 and layout.json()["path"] == "zind_data.json"
-    hn = client.put(f"{base}/layouts/a.json", content=b'{"z0": 1}', headers=auth())
+    assert_error(
+        client.put(f"{base}/layouts/a.json", content=b'{"z0": 1}', headers=auth()),
+        422,
+        "invalid_layout",
+        "a.json",
+    )
+    hn = client.put(f"{base}/layouts/a.json", content=horizon_net_bytes(), headers=auth())
     assert hn.status_code == 201 and hn.json()["path"] == "horizon_net/a.json"
     listing = client.get(f"{base}/panos", headers=auth()).json()
     assert [p["name"] for p in listing["panos"]] == ["a.jpg", "b.jpg"]
@@ -485,7 +527,7 @@ def test_incremental_limits(settings: Settings) -> None:
         413,
         "image_too_large",
     )
-    small = jpeg_bytes(256, 128)
+    small = jpeg_bytes(512, 256)  # the smallest panorama accepted
     count = 0
     while True:
         answer = client.put(f"{base}/panos/p{count}.jpg", content=small, headers=auth())
@@ -719,17 +761,20 @@ def test_images_are_checked_by_content(settings: Settings) -> None:
 
     from api import uploads
     from api.errors import ApiError
+    from pipeline import validate
 
-    image = np.zeros((300, 640, 3), np.uint8)
+    image = np.zeros((320, 640, 3), np.uint8)
     progressive = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
     assert uploads.check_image(progressive, "a.jpg", settings).width == 640
-    assert uploads.image_size(png_bytes(100, 50), "png") == (100, 50)
-    assert uploads.image_size(jpeg_bytes(100, 50), "jpeg") == (100, 50)
+    assert validate.image_size(png_bytes(100, 50), "png") == (100, 50)
+    assert validate.image_size(jpeg_bytes(100, 50), "jpeg") == (100, 50)
     for data, name, code in [
         (png_bytes()[:400], "a.png", "undecodable_image"),  # truncated PNG
         (jpeg_bytes()[:-300], "a.jpg", "undecodable_image"),  # truncated JPEG
         (b"\xff\xd8\xff\xe0" + b"\0" * 100, "a.jpg", "undecodable_image"),  # no frame header
         (b"RIFF....WEBPVP8 ", "a.jpg", "unsupported_media_type"),
+        (jpeg_bytes(768, 256), "a.jpg", "not_a_panorama"),  # 3:1
+        (png_bytes(256, 128), "a.png", "not_a_panorama"),  # too small
     ]:
         with pytest.raises(ApiError) as refused:
             uploads.check_image(data, name, settings)
