@@ -16,13 +16,13 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import __version__
 from pipeline import conventions as cv
-from pipeline.assemble import AssemblyResult
+from pipeline.assemble import AssembleSettings, AssemblyResult
 from pipeline.data import Tour, TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.hypotheses import Hypotheses
 from pipeline.layout_model import LAYOUTS_DIR, document_bytes
 from pipeline.options import ReconstructOptions
-from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult
+from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult, connected_components
 from pipeline.quality import assess
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
@@ -175,12 +175,62 @@ def alignment_id(k: int) -> str:
     return f"h{k:06d}"
 
 
+def decision_impact(hypotheses: Hypotheses, poses: PoseGraphResult) -> np.ndarray:
+    """Per hypothesis, how many panos would move if an annotator's decision went against
+    what the floor did with it (``impact`` in alignments.json).
+
+    * Used, and the only used alignment of its pano pair, where that pair is a bridge of
+      the floor (no other path joins its two sides): rejecting it cuts off the smaller side.
+    * Unused, between two components: accepting it joins the smaller one.
+    * Unused, inside one component, disagreeing with the floor as drawn: accepting it
+      moves at least one pano.
+    Every other decision leaves the floor as it is (0)."""
+    n = len(hypotheses.pano_ids)
+    ids = hypotheses.pano_ids
+    component = np.array([-1 if poses.component_of.get(p) is None else poses.component_of[p]
+                          for p in ids])  # fmt: skip
+    a, b = hypotheses.pano_a, hypotheses.pano_b
+    impact = np.zeros(len(hypotheses), dtype=int)
+    used = np.flatnonzero(poses.accepted)
+    pairs: dict[tuple[int, int], list[int]] = {}
+    for k in used:
+        pairs.setdefault((min(a[k], b[k]), max(a[k], b[k])), []).append(int(k))
+    for (p, q), members in pairs.items():
+        if len(members) > 1:
+            continue
+        # a bridge: without this pair, q is no longer reachable from p
+        rest = [pair for pair in pairs if pair != (p, q)]
+        groups = connected_components(list(range(n)), rest)
+        side = next(len(g) for g in groups if p in g)
+        if q not in next(g for g in groups if p in g):
+            whole = len(poses.components[component[p]]) if component[p] >= 0 else 2
+            impact[members[0]] = min(side, whole - side)
+    sizes = np.array([len(c) for c in poses.components] + [1])
+    unused = np.flatnonzero(~poses.accepted)
+    apart = component[a[unused]] != component[b[unused]]
+    joined = unused[apart]
+    impact[joined] = np.minimum(sizes[component[a[joined]]], sizes[component[b[joined]]])
+    inside = unused[~apart & (component[a[unused]] >= 0)]
+    if len(inside):
+        wTa = np.array([poses.wTi[ids[i]] for i in a[inside]])
+        wTb = np.array([poses.wTi[ids[i]] for i in b[inside]])
+        drawn = cv.between(wTa, wTb)
+        error = cv.between(hypotheses.aTb[inside], drawn)
+        agree = AssembleSettings()  # the tolerances by which the assembly says "agrees"
+        disagree = (np.abs(error[:, 2]) > agree.agree_rotation_rad) | (
+            np.hypot(error[:, 0], error[:, 1]) > agree.agree_translation_m
+        )
+        impact[inside[disagree]] = 1
+    return impact
+
+
 def alignments_json(
     hypotheses: Hypotheses, scored: ScoredHypotheses, poses: PoseGraphResult
 ) -> list[dict]:
     ids = hypotheses.pano_ids
     order = np.argsort(-scored.scores, kind="stable")
     decisions = poses.decisions if poses.decisions is not None else np.zeros(len(hypotheses))
+    impact = decision_impact(hypotheses, poses)
     return [
         {
             "id": alignment_id(k),
@@ -197,6 +247,7 @@ def alignments_json(
             },
             "score": round(float(scored.scores[k]), 6),
             "accepted": bool(poses.accepted[k]),
+            "impact": int(impact[k]),
             "decision": DECISION_NAMES[int(decisions[k])],
         }
         for k in order
@@ -204,14 +255,18 @@ def alignments_json(
 
 
 def review_order(alignments: list[dict]) -> list[dict]:
-    """Alignments in the order an annotator should review them: first those the pose graph
-    used, most doubtful (lowest score) first, since a wrong one there misplaces rooms; then
-    the rest, best first, since a right one there can join what is missing."""
-    used = [a for a in alignments if a.get("accepted")]
-    rest = [a for a in alignments if not a.get("accepted")]
-    return sorted(used, key=lambda a: a.get("score", 0.0)) + sorted(
-        rest, key=lambda a: -a.get("score", 0.0)
-    )
+    """Alignments in the order an annotator should review them: the expected change of the
+    floor first, the chance that the floor got the alignment wrong (1 - score for one it
+    used, its score for one it did not) times the panos that would move (``impact``). Then,
+    where that is equal, those the floor used, most doubtful first, and the rest, best
+    first."""
+
+    def key(a: dict) -> tuple[float, int, float]:
+        score, used = float(a.get("score", 0.0)), bool(a.get("accepted"))
+        doubt = 1.0 - score if used else score
+        return (-doubt * int(a.get("impact", 0)), 0 if used else 1, score if used else -score)
+
+    return sorted(alignments, key=key)
 
 
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
@@ -445,6 +500,9 @@ def build_report(
             "door_conflicts": assembly.door_conflicts,
             "candidate_clusters": assembly.clusters,
             "refused_clashes": assembly.refused_clashes,
+            "completed_groups": assembly.completed,
+            "evaluations": assembly.evaluations,
+            "clock_bound": assembly.greedy_after_s is not None,
             "seconds": round(assembly.seconds, 4),
         },
         "components": [len(c) for c in poses.components],
