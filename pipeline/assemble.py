@@ -28,8 +28,11 @@ tolerances); their order inside one step is the merge's gain in J plus a look-ah
 ``cycle_lookahead`` times the evidence of the best third pano whose two alignments compose to
 the candidate (cycle consistency before that pano is placed). ``Assembler.complete`` then
 joins groups where the floor leaves them one place. The search is deterministic (ties
-break by candidate index) and bounded: after ``time_budget_s`` the remaining merges are
-taken greedily. The chosen hypotheses (those agreeing with the final arrangement) are
+break by candidate index) and bounded by work, not by the clock, so a floor gets the same
+arrangement on every machine: after ``beam_evaluations`` merge evaluations the remaining
+merges are taken greedily, and the completion pass stops after ``completion_evaluations``.
+``time_budget_s`` is only a safety bound for a machine too slow or a floor too big: where
+the beam reaches it first, the rest is greedy and the report says so. The chosen hypotheses (those agreeing with the final arrangement) are
 the pose graph's edges.
 
 An annotator's decisions override: a rejected hypothesis counts for nothing and is never
@@ -62,6 +65,11 @@ DOOR_PROBE_M = 0.45
 DOOR_MATCH_M = 0.6
 #: a probe counts as inside a room this far from its walls
 INTERIOR_INSET_M = 0.1
+#: the search's work (merge evaluations) before greedy merges, and for the completion pass
+BEAM_EVALUATIONS = 3000
+COMPLETION_EVALUATIONS = 2000
+#: the safety bound on the beam's seconds (the completion pass stops at 1.5 times it)
+TIME_BUDGET_S = 10.0
 
 
 def wdo_probes(
@@ -97,8 +105,11 @@ class AssembleSettings:
     merges_per_state: int = 3
     #: per state, merges evaluated (best own evidence and look-ahead first)
     candidates_per_state: int = 60
+    #: the beam's work, in merges evaluated (each pair of groups once): then greedy merges
+    beam_evaluations: int = BEAM_EVALUATIONS
     #: join leftover groups where the floor leaves them exactly one place
     complete: bool = True
+    completion_evaluations: int = COMPLETION_EVALUATIONS
     #: door probe: how far beyond a wall the other room must be, and how near its own door
     door_probe_m: float = DOOR_PROBE_M
     door_match_m: float = DOOR_MATCH_M
@@ -157,6 +168,7 @@ class AssemblyResult:
     completed: int  # groups joined at the one place the floor left them
     seconds: float
     greedy_after_s: float | None  # when the time bound cut the beam, None otherwise
+    evaluations: int  # merges evaluated, beam and completion together
     notes: list[str] = field(default_factory=list)
 
 
@@ -401,6 +413,7 @@ class Assembler:
         for p, q in self.evidence.pairs():
             self.has_pair[p, q] = self.has_pair[q, p] = True
         self.refused = 0
+        self.evaluations = 0  # merges evaluated (memoised repeats not counted)
         self.completed = 0  # groups joined because the floor left them one place
         self._clash_cache: dict[tuple, bool] = {}
         self._contact_cache: dict[tuple, tuple[int, bool]] = {}
@@ -439,6 +452,7 @@ class Assembler:
                state.poses[B].round(4).tobytes())  # fmt: skip
         if key in self._merge_cache:
             return self._merge_cache[key]
+        self.evaluations += 1
         T = cv.compose(
             cv.compose(state.poses[cluster.a], cluster.aTb), cv.inverse(state.poses[cluster.b])
         )
@@ -474,9 +488,9 @@ class Assembler:
         self._merge_cache[key] = result
         return result
 
-    def _expand(self, state: Arrangement, limit: int, deadline: float) -> list:
-        """The best ``limit`` merges of a state: (priority, cluster, merge result). Past
-        ``deadline`` only the first merge found with a positive gain."""
+    def _expand(self, state: Arrangement, limit: int, spent: Callable[[], bool]) -> list:
+        """The best ``limit`` merges of a state: (priority, cluster, merge result). Once the
+        beam's budget is ``spent()``, only the first merge found with a positive gain."""
         candidates = self.candidates
         apart = (
             state.group_of[self.cluster_a[candidates]] != state.group_of[self.cluster_b[candidates]]
@@ -489,7 +503,7 @@ class Assembler:
         for k in candidates:
             if evaluated >= self.settings.candidates_per_state:
                 break
-            if options and time.perf_counter() > deadline:
+            if options and spent():
                 break
             result = self.merge_gain(state, int(k))
             if result is None:
@@ -518,20 +532,30 @@ class Assembler:
     def search(
         self, time_budget_s: float, progress: Callable[[float], None] | None = None
     ) -> tuple[Arrangement, float | None]:
+        """The beam search; returns the best arrangement and, where the clock (not the work
+        budget) ended the beam, the seconds after which it did."""
         start = time.perf_counter()
+
+        def spent() -> bool:
+            return (
+                self.evaluations >= self.settings.beam_evaluations
+                or time.perf_counter() - start > time_budget_s
+            )
+
         beam = [Arrangement(np.arange(self.n), np.zeros((self.n, 3)))]
         greedy_after = None
         step = 0
         while True:
             width = self.settings.beam_width
             per_state = self.settings.merges_per_state
-            elapsed = time.perf_counter() - start
-            if elapsed > time_budget_s:
-                greedy_after = greedy_after if greedy_after is not None else elapsed
+            if spent():
+                elapsed = time.perf_counter() - start
+                if greedy_after is None and self.evaluations < self.settings.beam_evaluations:
+                    greedy_after = elapsed
                 width, per_state = 1, 1
             children = []
             for state in beam[:width]:
-                for priority, k, result in self._expand(state, per_state, start + time_budget_s):
+                for priority, k, result in self._expand(state, per_state, spent):
                     child = self.merged(state, k, result)
                     children.append((child.objective(self.settings), priority, k, child))
             if not children:
@@ -557,15 +581,21 @@ class Assembler:
         Every cluster between the largest group and another (whatever its score) proposes
         a placement of the other; those that clash, or open a door or window into a wall,
         are out. Where exactly one placement is left, the group is joined there (the most
-        evident first; then the search looks again). Stops at ``deadline``."""
-        while time.perf_counter() < deadline:
+        evident first; then the search looks again). Stops after
+        ``completion_evaluations`` more merge evaluations, or at ``deadline``."""
+        budget = self.evaluations + self.settings.completion_evaluations
+
+        def spent() -> bool:
+            return self.evaluations >= budget or time.perf_counter() > deadline
+
+        while not spent():
             groups, sizes = np.unique(state.group_of, return_counts=True)
             main = int(groups[np.argmax(sizes)])
             in_main_a = state.group_of[self.cluster_a] == main
             in_main_b = state.group_of[self.cluster_b] == main
             proposals: dict[int, dict[bytes, tuple[float, int, tuple]]] = {}
             for k in np.flatnonzero(in_main_a != in_main_b):
-                if time.perf_counter() > deadline:
+                if spent():
                     return state
                 result = self.merge_gain(state, int(k))
                 if result is None or result[2] > 0:
@@ -627,7 +657,7 @@ def assemble(
     layouts: list[RoomLayout],
     settings: AssembleSettings | None = None,
     decisions: np.ndarray | None = None,
-    time_budget_s: float = 2.0,
+    time_budget_s: float = TIME_BUDGET_S,
     progress: Callable[[float], None] | None = None,
 ) -> AssemblyResult:
     """Choose the alignments for the whole tour (see the module's docstring)."""
@@ -657,5 +687,6 @@ def assemble(
         completed=assembler.completed,
         seconds=time.perf_counter() - start,
         greedy_after_s=greedy_after,
+        evaluations=assembler.evaluations,
         notes=notes,
     )

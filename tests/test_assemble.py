@@ -3,10 +3,12 @@ alignment and the floor refutes it."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.assemble import AssembleSettings, assemble
+from pipeline.assemble import AssembleSettings, Assembler, assemble
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
@@ -141,13 +143,25 @@ def _random_floor(seed: int, n: int = 12):
     return ids, _hypotheses(ids, edges), np.array(scores), [_room(2.0, 1.5) for _ in ids]
 
 
-def test_the_search_is_deterministic():
+def test_the_search_is_deterministic_on_any_machine(monkeypatch):
     ids, hypotheses, scores, layouts = _random_floor(3)
-    first = assemble(ids, hypotheses, scores, layouts)
-    second = assemble(ids, hypotheses, scores, layouts)
+    settings = AssembleSettings(beam_evaluations=40)  # the budget runs out on this floor
+    first = assemble(ids, hypotheses, scores, layouts, settings)
+    assert first.evaluations >= 40 and first.greedy_after_s is None and not first.notes
+    # a machine five times slower: the work budget, not the clock, ends the beam
+    merge_gain = Assembler.merge_gain
+
+    def slow(self, state, k):  # noqa: ANN001
+        started = time.perf_counter()
+        result = merge_gain(self, state, k)
+        time.sleep(4 * (time.perf_counter() - started))
+        return result
+
+    monkeypatch.setattr(Assembler, "merge_gain", slow)
+    second = assemble(ids, hypotheses, scores, layouts, settings)
     assert np.array_equal(first.selected, second.selected)
     assert np.array_equal(first.poses, second.poses)
-    assert first.groups == second.groups
+    assert first.groups == second.groups and first.evaluations == second.evaluations
 
 
 def test_the_search_keeps_its_time_bound():
