@@ -80,6 +80,11 @@ def main() -> int:
     parser.add_argument("--assembly", nargs="+", default=["floor", "threshold"])
     parser.add_argument("--settings", type=json.loads, default={})
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "floors")
+    parser.add_argument(
+        "--tag",
+        default="",
+        help="names this run's outputs, so that runs of other settings can share OUT",
+    )
     args = parser.parse_args()
     settings = replace(AssembleSettings(), **args.settings)
     first = VAL_FIRST_SEED if args.split == "val" else TEST_FIRST_SEED
@@ -95,7 +100,7 @@ def main() -> int:
                 reconstruct(tour, base, options)
             for assembly in args.assembly:
                 mode = options.model_copy(update={"assembly": assembly})
-                out = args.out / f"eval_{seed}_{layouts}_{assembly}"
+                out = args.out / f"eval_{seed}_{layouts}_{assembly}{args.tag}"
                 row = {"seed": seed, "layouts": layouts, "assembly": assembly}
                 row |= evaluate_mode(tour, base, out, mode, settings)
                 rows.append(row)
@@ -112,7 +117,9 @@ def main() -> int:
                 f"  assemble max {max(r['assemble_s'] for r in part):.2f} s"
             )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"results_{args.split}.json").write_text(json.dumps(rows, indent=1) + "\n")
+    (args.out / f"results_{args.split}{args.tag}.json").write_text(
+        json.dumps(rows, indent=1) + "\n"
+    )
     return 0
 
 

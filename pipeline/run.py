@@ -1,6 +1,9 @@
 """Running the stages: one function per stage over a workspace on disk.
 
-The CLI runs :func:`reconstruct`; the Celery worker runs :func:`run_stage` one
+Every stage is declared once, in :data:`PIPELINE`: its name, its function, the earlier
+outputs it reads, what its count counts, its share of a run's time (for progress) and
+whether an annotator's decisions make it run again. The CLI runs :func:`reconstruct`; the
+Celery worker runs :func:`run_stage` one
 stage at a time (and :func:`verify_chunk` / :func:`join_verify` to fan the
 verification out). A stage's output is written atomically to
 ``OUT_DIR/.work/<stage>.pkl``, so an interrupted job resumes at the first
@@ -23,12 +26,6 @@ from pipeline.data import TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
 from pipeline.tour import load_tour
-
-STAGES = (
-    "layout", "bev", "hypotheses", "verify", "assemble", "posegraph", "stitch", "export",
-)  # fmt: skip
-#: What an annotator's decisions change: the assembly and every stage after it.
-RESOLVED_STAGES = STAGES[STAGES.index("assemble") :]
 
 #: progress(stage, fraction of that stage done in [0, 1])
 Progress = Callable[[str, float], None]
@@ -77,103 +74,146 @@ class StageResult:
     count: int
 
 
-def _stage_count(stage: str, value: Any) -> int:
-    if stage == "layout":
-        return len(value.panos)
-    if stage == "bev":
-        return len(value)
-    if stage == "hypotheses":
-        return len(value)
-    if stage == "verify":
-        return int(len(value.scores))
-    if stage == "assemble":
-        return 0 if value is None else int(value.selected.sum())
-    if stage == "posegraph":
-        return len(value.components)
-    if stage == "stitch":
-        return len(value.rooms)
-    return 4  # export: the four output files
+@dataclass(frozen=True)
+class StageInputs:
+    """What a stage's function is given: the tour, its workspace (earlier stages' outputs,
+    by name), the options, the stage's progress callback and, for benchmarks, other
+    assembly settings."""
+
+    stage: Stage
+    tour_dir: Path
+    workspace: Workspace
+    options: ReconstructOptions
+    report: Callable[[float], None]
+    assemble_settings: assemble.AssembleSettings | None = None
+
+    def load(self, name: str) -> Any:
+        """An earlier stage's output; only those the stage declares (and the run's timings)."""
+        if name not in self.stage.inputs and name != "timings":
+            raise RuntimeError(f"stage {self.stage.name} reads {name} but does not declare it")
+        return self.workspace.load(name)
+
+    def decisions(self) -> np.ndarray | None:
+        """An annotator's decisions, where the job has them."""
+        done = self.workspace.done("decisions")
+        return self.workspace.load("decisions") if done else None
 
 
-def _compute(
-    stage: str,
-    tour_dir: Path,
-    workspace: Workspace,
-    options: ReconstructOptions,
-    progress: Progress,
-    assemble_settings: assemble.AssembleSettings | None = None,
-) -> Any:
-    def report(fraction: float) -> None:
-        progress(stage, fraction)
+def _layout(given: StageInputs) -> Any:
+    options = given.options
+    return load_tour(given.tour_dir, options.layouts, options.camera_height_m,
+                     zind_layout_key=options.zind_layout, progress=given.report)  # fmt: skip
 
-    if stage == "layout":
-        return load_tour(
-            tour_dir,
-            options.layouts,
-            options.camera_height_m,
-            zind_layout_key=options.zind_layout,
-            progress=report,
-        )
-    tour = workspace.load("layout")
-    if stage == "bev":
-        return bev.render_tour_bevs(tour, progress=report)
-    if stage == "hypotheses":
-        return hypotheses.generate(tour.pano_ids, tour.layouts, progress=report)
-    if stage == "verify":
-        return verify.score_hypotheses(
-            verify.make_verifier(options, tour),
-            workspace.load("hypotheses"),
-            tour,
-            workspace.load("bev"),
-            threshold=options.threshold,
-            progress=report,
-        )
-    decisions = None
-    if stage in ("assemble", "posegraph") and workspace.done("decisions"):
-        decisions = workspace.load("decisions")
-    if stage == "assemble":
-        if options.assembly == "threshold":
-            return None
-        return assemble.assemble(
-            tour.pano_ids,
-            workspace.load("hypotheses"),
-            workspace.load("verify").scores,
-            [tour.layouts[pid] for pid in tour.pano_ids],
-            settings=assemble_settings,
-            decisions=decisions,
-            progress=report,
-        )
-    if stage == "posegraph":
-        scored = workspace.load("verify")
-        assembly = workspace.load("assemble")
-        return posegraph.estimate_poses(
-            tour.pano_ids,
-            workspace.load("hypotheses"),
-            scored.scores,
-            scored.threshold,
-            progress=report,
-            # the threshold's way: a clash-free forest of the passing hypotheses
-            rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids])
-            if assembly is None
-            else None,
-            decisions=decisions,
-            selected=None if assembly is None else assembly.selected,
-        )
-    if stage == "stitch":
-        return stitch.stitch_floorplan(tour.layouts, workspace.load("posegraph"), progress=report)
-    if stage == "export":
-        return export.write_outputs(
-            workspace.out_dir,
-            tour,
-            workspace.load("hypotheses"),
-            workspace.load("verify"),
-            workspace.load("posegraph"),
-            workspace.load("stitch"),
-            timings=workspace.load("timings") if workspace.done("timings") else {},
-            options=options,
-            assembly=workspace.load("assemble"),
-        )
-    raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
+
+def _bev(given: StageInputs) -> Any:
+    return bev.render_tour_bevs(given.load("layout"), progress=given.report)
+
+
+def _hypotheses(given: StageInputs) -> Any:
+    tour = given.load("layout")
+    return hypotheses.generate(tour.pano_ids, tour.layouts, progress=given.report)
+
+
+def _verify(given: StageInputs) -> Any:
+    tour = given.load("layout")
+    return verify.score_hypotheses(
+        verify.make_verifier(given.options, tour),
+        given.load("hypotheses"),
+        tour,
+        given.load("bev"),
+        threshold=given.options.threshold,
+        progress=given.report,
+    )
+
+
+def _assemble(given: StageInputs) -> Any:
+    if given.options.assembly == "threshold":
+        return None
+    tour = given.load("layout")
+    return assemble.assemble(
+        tour.pano_ids,
+        given.load("hypotheses"),
+        given.load("verify").scores,
+        [tour.layouts[pid] for pid in tour.pano_ids],
+        settings=given.assemble_settings,
+        decisions=given.decisions(),
+        progress=given.report,
+    )
+
+
+def _posegraph(given: StageInputs) -> Any:
+    tour, scored, assembly = given.load("layout"), given.load("verify"), given.load("assemble")
+    return posegraph.estimate_poses(
+        tour.pano_ids,
+        given.load("hypotheses"),
+        scored.scores,
+        scored.threshold,
+        progress=given.report,
+        # the threshold's way: a clash-free forest of the passing hypotheses
+        rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids])
+        if assembly is None
+        else None,
+        decisions=given.decisions(),
+        selected=None if assembly is None else assembly.selected,
+    )
+
+
+def _stitch(given: StageInputs) -> Any:
+    return stitch.stitch_floorplan(
+        given.load("layout").layouts, given.load("posegraph"), progress=given.report
+    )
+
+
+def _export(given: StageInputs) -> Any:
+    workspace = given.workspace
+    return export.write_outputs(
+        workspace.out_dir,
+        given.load("layout"),
+        given.load("hypotheses"),
+        given.load("verify"),
+        given.load("posegraph"),
+        given.load("stitch"),
+        timings=given.load("timings") if workspace.done("timings") else {},
+        options=given.options,
+        assembly=given.load("assemble"),
+    )
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the method, declared once for the CLI, the worker and the benchmarks."""
+
+    name: str
+    run: Callable[[StageInputs], Any]
+    #: the earlier stages' outputs it reads
+    inputs: tuple[str, ...]
+    #: what its count in report.json's ``stages`` counts, from its output
+    count: Callable[[Any], int]
+    #: rough share of a whole run's time, for one overall progress figure
+    weight: float
+    #: runs again when an annotator's decisions change
+    resolves: bool = False
+
+
+PIPELINE = (
+    Stage("layout", _layout, (), lambda tour: len(tour.panos), 0.05),
+    Stage("bev", _bev, ("layout",), len, 0.15),
+    Stage("hypotheses", _hypotheses, ("layout",), len, 0.10),
+    Stage("verify", _verify, ("layout", "hypotheses", "bev"), lambda v: int(len(v.scores)), 0.45),
+    Stage("assemble", _assemble, ("layout", "hypotheses", "verify"),
+          lambda a: 0 if a is None else int(a.selected.sum()), 0.05, resolves=True),
+    Stage("posegraph", _posegraph, ("layout", "hypotheses", "verify", "assemble"),
+          lambda p: len(p.components), 0.10, resolves=True),
+    Stage("stitch", _stitch, ("layout", "posegraph"), lambda f: len(f.rooms), 0.05,
+          resolves=True),
+    Stage("export", _export, ("layout", "hypotheses", "verify", "assemble", "posegraph", "stitch"),
+          lambda _: 4, 0.05, resolves=True),  # the four output files
+)  # fmt: skip
+STAGE = {stage.name: stage for stage in PIPELINE}
+STAGES = tuple(STAGE)
+#: What an annotator's decisions change: the assembly and every stage after it.
+RESOLVED_STAGES = tuple(stage.name for stage in PIPELINE if stage.resolves)
+STAGE_WEIGHTS = {stage.name: stage.weight for stage in PIPELINE}
 
 
 def run_stage(
@@ -186,11 +226,22 @@ def run_stage(
 ) -> StageResult:
     """Run one stage from the outputs of the previous ones, and save its output.
     ``assemble_settings``: other search settings than the chosen ones (for benchmarks)."""
+    if stage not in STAGE:
+        raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
+    declared = STAGE[stage]
+
+    def report(fraction: float) -> None:
+        progress(stage, fraction)
+
     start = time.perf_counter()
     progress(stage, 0.0)
-    value = _compute(stage, Path(tour_dir), workspace, options, progress, assemble_settings)
+    missing = [name for name in declared.inputs if not workspace.done(name)]
+    if missing:
+        raise RuntimeError(f"stage {stage} needs {', '.join(missing)} first ({workspace.work_dir})")
+    given = StageInputs(declared, Path(tour_dir), workspace, options, report, assemble_settings)
+    value = declared.run(given)
     seconds = time.perf_counter() - start
-    result = StageResult(stage, seconds, _stage_count(stage, value))
+    result = StageResult(stage, seconds, declared.count(value))
     timings = workspace.load("timings") if workspace.done("timings") else {}
     timings[stage] = {"seconds": round(seconds, 4), "count": result.count}
     if stage == "export":

@@ -23,21 +23,9 @@ from sqlalchemy import func, select, update
 
 from api.core.config import Settings
 from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
-from pipeline.run import STAGES, Workspace
+from pipeline.run import STAGE_WEIGHTS, STAGES, Workspace
 
 log = logging.getLogger("panoplan.worker")
-
-# Rough share of the total time of each stage, for one overall progress figure.
-STAGE_WEIGHTS = {
-    "layout": 0.05,
-    "bev": 0.15,
-    "hypotheses": 0.10,
-    "verify": 0.45,
-    "assemble": 0.05,
-    "posegraph": 0.10,
-    "stitch": 0.05,
-    "export": 0.05,
-}
 
 
 @dataclass(frozen=True)
