@@ -341,6 +341,7 @@ def webhook_task(self, job_id: str) -> str:  # noqa: ANN001
     """POST the ended job's record to its webhook, retried with exponential back-off."""
     import httpx
 
+    from api.core.webhooks import webhook_problem
     from api.schemas import job_view
 
     settings = get_settings()
@@ -353,11 +354,15 @@ def webhook_task(self, job_id: str) -> str:  # noqa: ANN001
         target = job.webhook
         job.webhook_attempts = (job.webhook_attempts or 0) + 1
         attempts = job.webhook_attempts
-    error: str | None = None
+    # checked again: the name may resolve elsewhere now than when the job was created
+    error = webhook_problem(target, settings.webhook_allow_private)
     try:
-        answer = httpx.post(target, json=payload, timeout=settings.webhook_timeout_s)
-        if answer.status_code >= 300:
-            error = f"HTTP {answer.status_code}"
+        if error is None:
+            answer = httpx.post(
+                target, json=payload, timeout=settings.webhook_timeout_s, follow_redirects=False
+            )
+            if answer.status_code >= 300:  # a redirect is not followed: not delivered
+                error = f"HTTP {answer.status_code}"
     except httpx.HTTPError as failure:
         error = f"{type(failure).__name__}: {failure}"
     with session_scope(url) as session:

@@ -100,6 +100,11 @@ class Settings(BaseSettings):
     webhook_retries: int = Field(6, ge=0, description="Retries of a failed webhook POST.")
     webhook_backoff_s: float = Field(2.0, gt=0, description="First retry delay; doubles each time.")
     webhook_timeout_s: float = Field(10.0, gt=0, description="Timeout of one webhook POST.")
+    webhook_allow_private: bool = Field(
+        False,
+        description="Let webhooks go to private, loopback and link-local addresses (a "
+        "deployment whose receivers are on its own network); otherwise public ones only.",
+    )
 
     @model_validator(mode="after")
     def _refuse_unsafe(self) -> Settings:

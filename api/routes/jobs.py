@@ -24,6 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from api import uploads
 from api.auth import Caller
 from api.core.config import Settings
+from api.core.webhooks import webhook_problem
 from api.db import (
     ACTIVE_STATES,
     FINAL_STATES,
@@ -98,16 +99,17 @@ def _served_model(name: str) -> str:
     return str(folder / name)
 
 
-def parse_webhook(raw: Any) -> str | None:
+def parse_webhook(raw: Any, settings: Settings) -> str | None:
     if raw in (None, ""):
         return None
     value = str(raw)
-    if not value.startswith(("http://", "https://")) or len(value) > 2000:
+    problem = webhook_problem(value, settings.webhook_allow_private)
+    if problem is not None:
         raise ApiError(
             422,
             "invalid_webhook",
-            "webhook: must be an http:// or https:// URL",
-            [{"field": "webhook", "problem": "not an http(s) URL"}],
+            f"webhook: {problem}",
+            [{"field": "webhook", "problem": problem}],
         )
     return value
 
@@ -203,7 +205,7 @@ async def create_job(
         ) from None
     try:
         options = parse_options(form.get("options"))
-        webhook = parse_webhook(form.get("webhook"))
+        webhook = await run_in_threadpool(parse_webhook, form.get("webhook"), settings)
         job_id, existing = new_job_id(session, caller, _text(form.get("id")))
         if existing is not None:
             return _accepted(existing, settings, 200)
@@ -342,7 +344,9 @@ async def _create_incremental(
     except ValidationError as error:
         details = validation_details(list(error.errors()))
         raise ApiError(422, "invalid_request", validation_message(details), details) from None
-    webhook = parse_webhook(str(create.webhook) if create.webhook else None)
+    webhook = await run_in_threadpool(
+        parse_webhook, str(create.webhook) if create.webhook else None, settings
+    )
     job_id, existing = new_job_id(session, caller, create.id)
     if existing is not None:
         return _accepted(existing, settings, 200)

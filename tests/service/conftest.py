@@ -247,6 +247,7 @@ class Service:
             "PANOPLAN_TOUCH_INTERVAL_S": "0.5",
             "PANOPLAN_PROGRESS_INTERVAL_S": "0.2",
             "PANOPLAN_WEBHOOK_BACKOFF_S": "0.2",
+            "PANOPLAN_WEBHOOK_ALLOW_PRIVATE": "1",  # the tests' receivers listen on loopback
             "PANOPLAN_VERIFY_MIN_CHUNK": "4",
             "PANOPLAN_VERIFY_CHUNKS": "4",
             "PANOPLAN_VERIFY_CHUNKS_PER_PROCESS": "4",

@@ -164,7 +164,8 @@ def test_unsafe_settings_are_refused(tmp_path: Path) -> None:
 # --- one-shot upload -------------------------------------------------------------------
 
 
-def test_one_shot_upload_queues_the_job(client: TestClient, settings: Settings, tour: Path) -> None:
+def test_one_shot_upload_queues_the_job(settings: Settings, tour: Path) -> None:
+    client = client_for(settings, webhook_allow_private=True)
     answer = create(client, tour, {"threshold": 0.5}, webhook="http://127.0.0.1:9/hook")
     assert answer.status_code == 202, answer.text
     job = answer.json()
@@ -179,6 +180,28 @@ def test_one_shot_upload_queues_the_job(client: TestClient, settings: Settings, 
     assert (stored / "zind_data.json").read_bytes() == (tour / "zind_data.json").read_bytes()
     assert flow.queue_depth(settings) == 1  # the layout stage's message
     assert list(settings.staging_dir.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("url", "words"),
+    [
+        ("http://127.0.0.1:9/hook", "loopback"),
+        ("http://localhost/hook", "loopback"),
+        ("http://169.254.169.254/latest/meta-data", "link-local"),
+        ("http://10.1.2.3/hook", "private"),
+        ("http://[::1]/hook", "loopback"),
+        ("https://user:secret@example.com/hook", "credentials"),
+        ("ftp://example.com/hook", "http"),
+        ("http://no-such-host.invalid/hook", "does not resolve"),
+    ],
+)
+def test_webhooks_go_to_public_addresses_only(
+    client: TestClient, settings: Settings, tour: Path, url: str, words: str
+) -> None:
+    answer = create(client, tour, webhook=url)
+    error = assert_error(answer, 422, "invalid_webhook", words)
+    assert error["details"][0]["field"] == "webhook"
+    assert leftovers(settings) == []
 
 
 def test_client_chosen_id_makes_a_retried_create_safe(client: TestClient, tour: Path) -> None:
