@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import errno
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+log = logging.getLogger("panoplan.api")
 
 
 class ApiError(Exception):
@@ -65,6 +69,17 @@ STATUS_CODES = {
 }
 
 
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+STORAGE_FULL = (
+    "insufficient_storage",
+    "the server has no room for this upload now; try again later",
+)
+
+
+def insufficient_storage() -> ApiError:
+    return ApiError(507, *STORAGE_FULL)
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_request: Request, error: ApiError) -> JSONResponse:
@@ -90,8 +105,21 @@ def install(app: FastAPI) -> None:
             headers=getattr(error, "headers", None),
         )
 
+    @app.exception_handler(OSError)
+    async def _os_error(request: Request, error: OSError) -> JSONResponse:
+        if error.errno in DISK_FULL:
+            log.error(
+                "%s %s: the data directory is full: %s", request.method, request.url.path, error
+            )
+            return JSONResponse(error_body(*STORAGE_FULL), status_code=507)
+        return await _unexpected(request, error)
+
     @app.exception_handler(Exception)
-    async def _unexpected(_request: Request, error: Exception) -> JSONResponse:
+    async def _unexpected(request: Request, error: Exception) -> JSONResponse:
+        # the details (paths, addresses) are for the server's log, not for the caller
+        log.exception("%s %s failed", request.method, request.url.path, exc_info=error)
         return JSONResponse(
-            error_body("internal_error", f"{type(error).__name__}: {error}"), status_code=500
-        )
+            error_body("internal_error", f"internal error ({type(error).__name__}); the server "
+                       "log has the details"),
+            status_code=500,
+        )  # fmt: skip

@@ -19,7 +19,7 @@ import zlib
 from pathlib import Path, PurePosixPath
 
 from api.core.config import Settings
-from api.errors import ApiError
+from api.errors import ApiError, insufficient_storage
 from pipeline import files, validate
 from pipeline.data import TourError
 from pipeline.tour import check_horizon_net_document, check_zind_document
@@ -163,15 +163,23 @@ def file_sha256(path: Path) -> str:
     return digest
 
 
+def check_free_space(settings: Settings, incoming: int) -> None:
+    """507 where writing ``incoming`` bytes would leave less than ``min_free_bytes`` free."""
+    if shutil.disk_usage(settings.data_dir).free - incoming < settings.min_free_bytes:
+        raise insufficient_storage()
+
+
 class Staging:
     """A private folder that becomes the job's tour folder in one rename, or vanishes."""
 
     def __init__(self, settings: Settings):
         settings.staging_dir.mkdir(parents=True, exist_ok=True)
+        self.settings = settings
         self.root = settings.staging_dir / uuid.uuid4().hex
         (self.root / "panos").mkdir(parents=True)
 
     def write(self, relative: str, data: bytes) -> None:
+        check_free_space(self.settings, len(data))
         path = self.root / relative
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)

@@ -96,6 +96,13 @@ class Settings(BaseSettings):
     worker_heartbeat_s: float = Field(5.0, gt=0, description="Worker heartbeat period.")
     worker_timeout_s: float = Field(30.0, gt=0, description="A worker silent this long is dead.")
 
+    min_free_bytes: int = Field(
+        512 * 2**20,
+        ge=0,
+        description="Uploads are refused (507) when they would leave the data directory's "
+        "disk less free space than this.",
+    )
+
     # Webhooks.
     webhook_retries: int = Field(6, ge=0, description="Retries of a failed webhook POST.")
     webhook_backoff_s: float = Field(2.0, gt=0, description="First retry delay; doubles each time.")

@@ -538,6 +538,7 @@ async def put_pano(
                 f"with {name} the job holds {total} bytes, over the limit of "
                 f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
             )
+        uploads.check_free_space(settings, len(data))
         await run_in_threadpool(atomic_write_bytes, target, data)
         uploads.remember_sha256(target, digest)
     body = {
@@ -581,6 +582,7 @@ async def put_layout(
                 f"with {filename} the job holds {total} bytes, over the limit of "
                 f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
             )
+        uploads.check_free_space(settings, len(data))
         await run_in_threadpool(atomic_write_bytes, target, data)
     body = {"name": filename, "path": relative, "bytes": len(data), "sha256": digest}
     return JSONResponse(body, status_code=200 if replacing else 201)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime as dt
+import logging
+import shutil
 import uuid
 from typing import Any
 
@@ -14,6 +16,8 @@ from api.db import JOB_STATES, Job, StageRun, WorkerBeat, utcnow
 from api.deps import SessionDep, SettingsDep
 from worker import flow
 
+log = logging.getLogger("panoplan.api")
+
 router = APIRouter(tags=["system"])
 
 
@@ -22,13 +26,23 @@ def healthz() -> dict:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="Broker reachable, a worker alive, data directory writable")
+def _problem(part: str, error: BaseException) -> str:
+    """What /readyz says of a failed check: the kind of error, never an address or a path
+    (the log has those)."""
+    log.warning("readyz: %s check failed: %s", part, error)
+    return f"{type(error).__name__}; the server log has the details"
+
+
+@router.get(
+    "/readyz",
+    summary="Broker reachable, a worker alive, data directory writable with room to spare",
+)
 def readyz(settings: SettingsDep, session: SessionDep) -> JSONResponse:
     checks: dict[str, dict[str, Any]] = {}
     try:
         checks["broker"] = {"ok": True, "queue_depth": flow.queue_depth(settings)}
     except Exception as error:  # noqa: BLE001
-        checks["broker"] = {"ok": False, "problem": f"{type(error).__name__}: {error}"}
+        checks["broker"] = {"ok": False, "problem": _problem("broker", error)}
     try:
         session.execute(text("SELECT 1"))
         checks["database"] = {"ok": True}
@@ -42,15 +56,21 @@ def readyz(settings: SettingsDep, session: SessionDep) -> JSONResponse:
                 f"no worker heartbeat in the last {settings.worker_timeout_s:g} s; start one"
             )
     except Exception as error:  # noqa: BLE001
-        checks["database"] = {"ok": False, "problem": f"{type(error).__name__}: {error}"}
+        checks["database"] = {"ok": False, "problem": _problem("database", error)}
     try:
         settings.jobs_dir.mkdir(parents=True, exist_ok=True)
         probe = settings.jobs_dir / f".probe-{uuid.uuid4().hex}"
         probe.write_bytes(b"ok")
         probe.unlink()
-        checks["data_dir"] = {"ok": True, "path": str(settings.data_dir.resolve())}
+        free = shutil.disk_usage(settings.data_dir).free
+        checks["data_dir"] = {"ok": free >= settings.min_free_bytes, "free_bytes": free}
+        if free < settings.min_free_bytes:
+            checks["data_dir"]["problem"] = (
+                f"{free} bytes free, under PANOPLAN_MIN_FREE_BYTES ({settings.min_free_bytes}): "
+                "uploads are refused until space is freed"
+            )
     except OSError as error:
-        checks["data_dir"] = {"ok": False, "problem": str(error)}
+        checks["data_dir"] = {"ok": False, "problem": _problem("data directory", error)}
     ready = all(c["ok"] for c in checks.values()) and "workers" in checks
     return JSONResponse(
         {"status": "ready" if ready else "not_ready", "checks": checks},

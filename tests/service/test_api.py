@@ -758,17 +758,46 @@ def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> 
     )
 
 
-def test_health_ready_metrics(client: TestClient, tour: Path) -> None:
+def test_health_ready_metrics(client: TestClient, settings: Settings, tour: Path) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz")
     assert ready.status_code == 503
     checks = ready.json()["checks"]
     assert checks["broker"]["ok"] and checks["data_dir"]["ok"] and checks["database"]["ok"]
     assert not checks["workers"]["ok"] and "no worker heartbeat" in checks["workers"]["problem"]
+    assert str(settings.data_dir) not in ready.text and checks["data_dir"]["free_bytes"] > 0
     create(client, tour)
     text = client.get("/metrics").text
     assert 'panoplan_jobs{state="queued"} 1' in text
     assert "panoplan_queue_depth 1" in text and "panoplan_workers_alive 0" in text
+
+
+def test_a_full_disk_answers_507_and_leaves_nothing(
+    settings: Settings, tour: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+    import shutil
+
+    # Below the free-space floor: refused before anything is written, and /readyz says so.
+    client = client_for(
+        settings, min_free_bytes=shutil.disk_usage(settings.data_dir.parent).free * 2
+    )
+    assert_error(create(client, tour), 507, "insufficient_storage", "try again later")
+    assert leftovers(settings) == []
+    ready = client.get("/readyz").json()["checks"]["data_dir"]
+    assert not ready["ok"] and "PANOPLAN_MIN_FREE_BYTES" in ready["problem"]
+    # The disk filling up while the upload is written: the same answer, nothing half-written.
+    client = client_for(settings)
+
+    def full(self, data):  # noqa: ANN001
+        raise OSError(errno.ENOSPC, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    answer = create(client, tour)
+    error = assert_error(answer, 507, "insufficient_storage")
+    assert str(settings.data_dir) not in error["message"]
+    monkeypatch.undo()
+    assert leftovers(settings) == []
 
 
 def test_openapi_and_error_shape(client: TestClient) -> None:
