@@ -66,7 +66,7 @@ DOOR_MATCH_M = 0.6
 #: a probe counts as inside a room this far from its walls
 INTERIOR_INSET_M = 0.1
 #: the search's work (merge evaluations) before greedy merges, and for the completion pass
-BEAM_EVALUATIONS = 3000
+BEAM_EVALUATIONS = 1000
 COMPLETION_EVALUATIONS = 2000
 #: the safety bound on the beam's seconds (the completion pass stops at 1.5 times it)
 TIME_BUDGET_S = 10.0
@@ -110,6 +110,11 @@ class AssembleSettings:
     #: join leftover groups where the floor leaves them exactly one place
     complete: bool = True
     completion_evaluations: int = COMPLETION_EVALUATIONS
+    #: the one place must be where at least this many hypotheses put the group
+    completion_support: int = 2
+    #: only groups this small (a room's panos) are joined so; a wing shifted by one room
+    #: of a repeating layout often finds one clash-free place too
+    completion_max_panos: int = 3
     #: door probe: how far beyond a wall the other room must be, and how near its own door
     door_probe_m: float = DOOR_PROBE_M
     door_match_m: float = DOOR_MATCH_M
@@ -580,7 +585,9 @@ class Assembler:
 
         Every cluster between the largest group and another (whatever its score) proposes
         a placement of the other; those that clash, or open a door or window into a wall,
-        are out. Where exactly one placement is left, the group is joined there (the most
+        are out. Where exactly one placement is left and at least ``completion_support``
+        hypotheses put the group there (two doors, or a door seen from two panos: one
+        wrong match alone is often the only one left), the group is joined there (the most
         evident first; then the search looks again). Stops after
         ``completion_evaluations`` more merge evaluations, or at ``deadline``."""
         budget = self.evaluations + self.settings.completion_evaluations
@@ -593,8 +600,14 @@ class Assembler:
             main = int(groups[np.argmax(sizes)])
             in_main_a = state.group_of[self.cluster_a] == main
             in_main_b = state.group_of[self.cluster_b] == main
-            proposals: dict[int, dict[bytes, tuple[float, int, tuple]]] = {}
-            for k in np.flatnonzero(in_main_a != in_main_b):
+            others = np.where(
+                in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a]
+            )
+            size_of = np.zeros(self.n, dtype=int)
+            size_of[groups] = sizes
+            small = size_of[others] <= self.settings.completion_max_panos
+            proposals: dict[int, dict[bytes, tuple]] = {}
+            for k in np.flatnonzero((in_main_a != in_main_b) & small):
                 if spent():
                     return state
                 result = self.merge_gain(state, int(k))
@@ -613,12 +626,20 @@ class Assembler:
                     )
                 place = np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
                 known = proposals.setdefault(other, {})
+                support = len(c.members) + (known[place][3] if place in known else 0)
                 if place not in known or known[place][0] < result[1]:
-                    known[place] = (result[1], int(k), result)
-            unique = [next(iter(p.values())) for p in proposals.values() if len(p) == 1]
+                    known[place] = (result[1], int(k), result, support)
+                else:
+                    known[place] = (*known[place][:3], support)
+            unique = [
+                only
+                for p in proposals.values()
+                if len(p) == 1
+                and (only := next(iter(p.values())))[3] >= self.settings.completion_support
+            ]
             if not unique:
                 break
-            _, k, result = max(unique, key=lambda u: (u[0], -u[1]))
+            _, k, result, _ = max(unique, key=lambda u: (u[0], -u[1]))
             state = self.merged(state, k, result)
             self.completed += 1
         return state

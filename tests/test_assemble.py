@@ -109,20 +109,24 @@ def test_one_door_claimed_by_two_rooms():
 
 
 def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_room():
-    # Rooms a, b, c in a row. c's only alignment (to b) scores 0.3, below any threshold,
-    # and nothing contradicts it: the floor has one place for c, and c is placed there.
+    # Rooms a, b, c in a row. c's two alignments to b (its door and a window beside it)
+    # score 0.3 and 0.25, below any threshold, and nothing contradicts them: the floor has
+    # one place for c, and c is placed there.
     pano_ids = ["a", "b", "c"]
     truth = _row_of_rooms(3)
     layouts = [_room(2.0, 1.5) for _ in pano_ids]
-    edges = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
-    hypotheses = _hypotheses(pano_ids, edges)
-    scores = np.array([0.95, 0.3])
-    result = assemble(pano_ids, hypotheses, scores, layouts)
+    b_c = cv.between(truth[1], truth[2])
+    edges = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, b_c), (1, 2, b_c)]
+    scores = np.array([0.95, 0.3, 0.25])
+    result = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert result.completed == 1 and len(result.groups) == 1
-    _placed_right(result, truth, hypotheses, [0, 1, 2])
+    _placed_right(result, truth, _hypotheses(pano_ids, edges), [0, 1, 2])
+    # one such alignment alone is not enough: often the only match left is a wrong one
+    alone = assemble(pano_ids, _hypotheses(pano_ids, edges[:2]), scores[:2], layouts)
+    assert alone.completed == 0 and len(alone.groups) == 2
     # where the floor leaves c two places, c stays apart
     edges.append((1, 2, cv.pose(0.0, 3.2, 0.0)))
-    scores = np.array([0.95, 0.3, 0.3])
+    scores = np.array([0.95, 0.3, 0.25, 0.3])
     apart = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert apart.completed == 0 and len(apart.groups) == 2
 
