@@ -1,7 +1,7 @@
 """How much annotation fixes a floorplan: an ideal annotator's decisions fed back to the pose graph.
 
 Takes finished ``reconstruct`` outputs of tours with ground truth and simulates an annotator
-who gives the true verdict (SALVe's tolerances, ``verify.hypothesis_labels``) on alignments
+who gives the true verdict (SALVe's tolerances, ``verifiers.oracle.hypothesis_labels``) on alignments
 in the order the service offers them (``GET /alignments?order=review``,
 ``export.review_order``): the floor's expected change first (the chance the floor got an
 alignment wrong times the panos its decision would move); ``--order doubt`` reviews those
@@ -40,7 +40,7 @@ from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
 from pipeline.export import alignment_id, review_order  # noqa: E402
 from pipeline.run import RESOLVED_STAGES, Workspace, apply_decisions, run_stage  # noqa: E402
-from pipeline.verify import hypothesis_labels  # noqa: E402
+from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
 MAX_DECISIONS = 600
 
@@ -53,7 +53,17 @@ def doubt_order(alignments: list[dict]) -> list[dict]:
     return sorted(used, key=lambda a: a["score"]) + sorted(rest, key=lambda a: -a["score"])
 
 
-ORDERS = {"review": review_order, "doubt": doubt_order}
+def blocks_order(alignments: list[dict]) -> list[dict]:
+    """Used first, then the rest; inside each, doubt times max(impact, 1)."""
+
+    def key(a: dict) -> tuple[int, float]:
+        doubt = 1.0 - a["score"] if a["accepted"] else a["score"]
+        return (0 if a["accepted"] else 1, -doubt * max(a.get("impact", 0), 1))
+
+    return sorted(alignments, key=key)
+
+
+ORDERS = {"review": review_order, "doubt": doubt_order, "blocks": blocks_order}
 
 
 def to_review(

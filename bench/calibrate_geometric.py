@@ -3,8 +3,8 @@
 Generates tours with `panoplan synth` (GT layouts and noisy HorizonNet-format layouts), runs
 the pipeline's own layout / bev / hypotheses stages, labels every hypothesis with the oracle,
 and fits one L2-regularised, class-balanced logistic regression per rotation case on the
-features of `pipeline.geometric`. Tours are split by tour into fit and held-out sets.
-Prints the weights to paste into `pipeline/geometric.py::WEIGHTS` and the held-out
+features of `pipeline.verifiers.geometric`. Tours are split by tour into fit and held-out sets.
+Prints the weights to paste into `pipeline/verifiers/geometric.py::WEIGHTS` and the held-out
 precision / recall at the default threshold. Never reads ZInD data.
 
     python bench/calibrate_geometric.py [--tours 8] [--work bench/out/calibrate]
@@ -22,10 +22,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pipeline import bev, hypotheses  # noqa: E402
-from pipeline.geometric import FEATURES, geometric_features, logistic_scores  # noqa: E402
 from pipeline.synth.generate import SynthOptions, generate_tour  # noqa: E402
 from pipeline.tour import load_tour  # noqa: E402
-from pipeline.verify import hypothesis_labels  # noqa: E402
+from pipeline.verifiers.geometric import FEATURES, geometric_features, logistic_scores  # noqa: E402
+from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
 
 def tour_features(tour_dir: Path, layouts: str):

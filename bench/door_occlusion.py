@@ -34,13 +34,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline import conventions as cv  # noqa: E402
 from pipeline.bev import render_tour_bevs  # noqa: E402
 from pipeline.data import WDO  # noqa: E402
-from pipeline.geometric import DOOR_VIEW_DEPTH_M  # noqa: E402
 from pipeline.hypotheses import generate  # noqa: E402
 from pipeline.synth.generate import generate_tour  # noqa: E402
 from pipeline.synth.render import LABEL_CODES  # noqa: E402
 from pipeline.tour import load_tour  # noqa: E402
 from pipeline.training.dataset import synth_options, tour_seeds  # noqa: E402
-from pipeline.verify import DEFAULT_MODEL, OnnxVerifier, hypothesis_labels  # noqa: E402
+from pipeline.verifiers import DEFAULT_MODEL  # noqa: E402
+from pipeline.verifiers.geometric import DOOR_VIEW_DEPTH_M  # noqa: E402
+from pipeline.verifiers.onnx import OnnxVerifier  # noqa: E402
+from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
 #: A camera "sees through" the door when this share of its through-door pixels is floor.
 SEES_FLOOR = 0.5

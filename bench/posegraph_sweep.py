@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
 from pipeline.run import Workspace, run_stage  # noqa: E402
-from pipeline.verify import hypothesis_labels  # noqa: E402
+from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
 #: What stitch and export read besides the pose graph.
 KEPT_STAGES = ("layout", "hypotheses", "verify", "options", "timings")

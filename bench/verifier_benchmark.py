@@ -32,7 +32,9 @@ from pipeline.bev import render_tour_bevs  # noqa: E402
 from pipeline.hypotheses import generate  # noqa: E402
 from pipeline.tour import load_tour  # noqa: E402
 from pipeline.training.metrics import at_threshold, average_precision  # noqa: E402
-from pipeline.verify import DEFAULT_MODEL, OnnxVerifier, hypothesis_labels  # noqa: E402
+from pipeline.verifiers import DEFAULT_MODEL  # noqa: E402
+from pipeline.verifiers.onnx import OnnxVerifier  # noqa: E402
+from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
 PAPER = {"precision": 0.85, "recall": 0.91, "mean_accuracy": 0.95}
 DEFAULT_TOUR = Path(__file__).resolve().parent.parent.parent / "shared/benchmark/zind_sample/000"

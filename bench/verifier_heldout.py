@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.training.dataset import SOURCES, tour_seeds  # noqa: E402
 from pipeline.training.metrics import at_threshold, average_precision, pr_curve  # noqa: E402
 from pipeline.training.train import load_split  # noqa: E402
-from pipeline.verify import DEFAULT_MODEL, OnnxVerifier  # noqa: E402
+from pipeline.verifiers import DEFAULT_MODEL  # noqa: E402
+from pipeline.verifiers.onnx import OnnxVerifier  # noqa: E402
 
 TARGET = 0.90
 #: Precisions at which the best recall on the whole curve is printed.

@@ -11,8 +11,7 @@ from pydantic import ValidationError
 
 from pipeline import __version__
 from pipeline.conventions import DEFAULT_CAMERA_HEIGHT_M
-from pipeline.data import TourError
-from pipeline.layout_model import LayoutModelError
+from pipeline.data import ModelError, TourError
 from pipeline.options import ReconstructOptions
 from pipeline.tour import LAYOUT_SOURCES
 
@@ -203,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     except TourError as error:
         print(f"panoplan {args.command}: error: {error}", file=sys.stderr)
         return 2
-    except LayoutModelError as error:
+    except ModelError as error:
         # the installation's fault, not the tour's: its own exit code
         print(f"panoplan {args.command}: installation error: {error}", file=sys.stderr)
         return 3

@@ -12,6 +12,11 @@ class TourError(ValueError):
     """Bad input: the message names the file or field and says what to fix."""
 
 
+class ModelError(RuntimeError):
+    """A deployed model is missing, corrupt or not the one its card describes: the
+    installation's problem, never the user's tour. The message names the file."""
+
+
 @dataclass(frozen=True)
 class WDO:
     """A window, door or opening as a wall segment in its pano's frame (meters).

@@ -24,7 +24,7 @@ ZInD-format ``zind_data.json``. The metrics:
   10 cm). ``iou_exact`` is the polygon IoU computed by shapely, for comparison.
 * **Verifier** precision / recall / F1 / mean accuracy (mean of the accuracies on GT positives
   and GT negatives) of the alignment hypotheses: ground-truth labels from
-  :func:`pipeline.oracle.oracle_labels` with the GT relative pose ``between(wTa, wTb)`` and
+  :func:`pipeline.verifiers.oracle.oracle_labels` with the GT relative pose ``between(wTa, wTb)`` and
   pano a's GT camera height; predicted positive = ``score >= threshold``, the threshold coming
   from ``report.json`` (key ``threshold``, 0.93 when absent). Overall and per W/D/O type.
 
@@ -47,8 +47,8 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import conventions as cv
 from pipeline.data import GroundTruth, TourError
-from pipeline.oracle import oracle_labels
 from pipeline.tour import read_zind, zind_ground_truth
+from pipeline.verifiers.oracle import oracle_labels
 
 DEFAULT_THRESHOLD = 0.93
 RANSAC_HYPOTHESES = 1000

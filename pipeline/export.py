@@ -182,7 +182,8 @@ def decision_impact(hypotheses: Hypotheses, poses: PoseGraphResult) -> np.ndarra
     * Used, and the only used alignment of its pano pair, where that pair is a bridge of
       the floor (no other path joins its two sides): rejecting it cuts off the smaller side.
     * Unused, between two components: accepting it joins the smaller one.
-    * Unused, inside one component, disagreeing with the floor as drawn: accepting it
+    * Unused, inside one component, disagreeing with the floor as drawn, where only bridges
+      join its two panos (no cycle of alignments confirms their places): accepting it
       moves at least one pano.
     Every other decision leaves the floor as it is (0)."""
     n = len(hypotheses.pano_ids)
@@ -191,31 +192,34 @@ def decision_impact(hypotheses: Hypotheses, poses: PoseGraphResult) -> np.ndarra
                           for p in ids])  # fmt: skip
     a, b = hypotheses.pano_a, hypotheses.pano_b
     impact = np.zeros(len(hypotheses), dtype=int)
-    used = np.flatnonzero(poses.accepted)
     pairs: dict[tuple[int, int], list[int]] = {}
-    for k in used:
+    for k in np.flatnonzero(poses.accepted):
         pairs.setdefault((min(a[k], b[k]), max(a[k], b[k])), []).append(int(k))
+    bridges = []
     for (p, q), members in pairs.items():
         if len(members) > 1:
             continue
-        # a bridge: without this pair, q is no longer reachable from p
-        rest = [pair for pair in pairs if pair != (p, q)]
-        groups = connected_components(list(range(n)), rest)
-        side = next(len(g) for g in groups if p in g)
-        if q not in next(g for g in groups if p in g):
-            whole = len(poses.components[component[p]]) if component[p] >= 0 else 2
-            impact[members[0]] = min(side, whole - side)
+        groups = connected_components(list(range(n)), [pair for pair in pairs if pair != (p, q)])
+        side = next(g for g in groups if p in g)
+        if q not in side:  # a bridge: without this pair, q is no longer reachable from p
+            bridges.append((p, q))
+            whole = len(poses.components[component[p]])
+            impact[members[0]] = min(len(side), whole - len(side))
+    # the floor's parts that cycles hold together: components once the bridges are gone
+    held = connected_components(list(range(n)), [pair for pair in pairs if pair not in bridges])
+    part = np.zeros(n, dtype=int)
+    for index, group in enumerate(held):
+        part[group] = index
     sizes = np.array([len(c) for c in poses.components] + [1])
     unused = np.flatnonzero(~poses.accepted)
     apart = component[a[unused]] != component[b[unused]]
     joined = unused[apart]
     impact[joined] = np.minimum(sizes[component[a[joined]]], sizes[component[b[joined]]])
-    inside = unused[~apart & (component[a[unused]] >= 0)]
+    inside = unused[~apart & (component[a[unused]] >= 0) & (part[a[unused]] != part[b[unused]])]
     if len(inside):
         wTa = np.array([poses.wTi[ids[i]] for i in a[inside]])
         wTb = np.array([poses.wTi[ids[i]] for i in b[inside]])
-        drawn = cv.between(wTa, wTb)
-        error = cv.between(hypotheses.aTb[inside], drawn)
+        error = cv.between(hypotheses.aTb[inside], cv.between(wTa, wTb))
         agree = AssembleSettings()  # the tolerances by which the assembly says "agrees"
         disagree = (np.abs(error[:, 2]) > agree.agree_rotation_rad) | (
             np.hypot(error[:, 0], error[:, 1]) > agree.agree_translation_m

@@ -31,6 +31,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 
 from pipeline import conventions as cv
+from pipeline.data import ModelError
 from pipeline.files import file_sha256
 from pipeline.layout import boundary_confidence
 from pipeline.synth import project
@@ -76,7 +77,7 @@ TEST_VIEWS: tuple[tuple[bool, int], ...] = ((False, 0), (True, 0), (False, 1), (
 LAYOUTS_DIR = "layouts"
 
 
-class LayoutModelError(RuntimeError):
+class LayoutModelError(ModelError):
     """The deployed layout model is missing, corrupt or not the one its card describes
     (a server problem, never the user's tour)."""
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import assemble, bev, export, hypotheses, posegraph, stitch, verify
+from pipeline import assemble, bev, export, hypotheses, posegraph, stitch, verifiers, verify
 from pipeline.data import TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.options import ReconstructOptions
@@ -117,7 +117,7 @@ def _hypotheses(given: StageInputs) -> Any:
 def _verify(given: StageInputs) -> Any:
     tour = given.load("layout")
     return verify.score_hypotheses(
-        verify.make_verifier(given.options, tour),
+        verifiers.make_verifier(given.options),
         given.load("hypotheses"),
         tour,
         given.load("bev"),
@@ -267,7 +267,7 @@ def verify_chunk(
     bounds = np.linspace(0, len(all_hypotheses), n_chunks + 1).astype(int)
     part = all_hypotheses.subset(np.arange(bounds[chunk], bounds[chunk + 1]))
     scored = verify.score_hypotheses(
-        verify.make_verifier(options, tour),
+        verifiers.make_verifier(options),
         part,
         tour,
         workspace.load("bev"),

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.assemble import AssembleSettings, Assembler, assemble
+from pipeline.assemble import Assembler, AssembleSettings, assemble
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses

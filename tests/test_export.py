@@ -28,6 +28,7 @@ def test_impact_and_review_order():
             (2, 3, cv.pose(3, 0, 0)),  # h3: would join d, alone in its component
             (0, 2, cv.pose(2, 1, 1.0)),  # h4: contradicts the floor as drawn
             (0, 2, right[0, 2]),  # h5: agrees with it
+            (0, 1, cv.pose(2, 1, 1.0)),  # h6: contradicts a pair that two alignments hold
         ],
     )
     poses = PoseGraphResult(
@@ -35,15 +36,15 @@ def test_impact_and_review_order():
         components=[["a", "b", "c"], ["d"]],
         wTi=wTi,
         component_of={"a": 0, "b": 0, "c": 0, "d": 1},
-        accepted=np.array([True, True, True, False, False, False]),
+        accepted=np.array([True, True, True, False, False, False, False]),
         edges=[],
     )
     impact = decision_impact(hypotheses, poses)
-    assert impact.tolist() == [0, 1, 0, 1, 1, 0]
-    scores = [0.95, 0.6, 0.9, 0.7, 0.2, 0.5]
+    assert impact.tolist() == [0, 1, 0, 1, 1, 0, 0]
+    scores = [0.95, 0.6, 0.9, 0.7, 0.2, 0.5, 0.8]
     items = [
         {"id": f"h{k}", "score": s, "accepted": bool(poses.accepted[k]), "impact": int(impact[k])}
         for k, s in enumerate(scores)
     ]
     # expected change: h3 0.7, h1 0.4, h4 0.2; then used, most doubtful first; then the rest
-    assert [a["id"] for a in review_order(items)] == ["h3", "h1", "h4", "h2", "h0", "h5"]
+    assert [a["id"] for a in review_order(items)] == ["h3", "h1", "h4", "h2", "h0", "h6", "h5"]

@@ -13,12 +13,12 @@ from shapely.geometry import Polygon
 
 from pipeline import bev as bev_lib
 from pipeline import conventions as cv
-from pipeline import geometric
 from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import generate
 from pipeline.layout import sample_contour
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.tour import load_tour
+from pipeline.verifiers import geometric
 
 SIZE, RES = geometric.SIZE, geometric.RESOLUTION_M
 

@@ -8,9 +8,14 @@ import pytest
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses, dominant_axis, generate, pair_hypotheses
-from pipeline.oracle import oracle_labels, tolerance_share
 from pipeline.tour import load_tour
-from pipeline.verify import OracleVerifier, hypothesis_labels, true_relative_poses
+from pipeline.verifiers.oracle import (
+    OracleVerifier,
+    hypothesis_labels,
+    oracle_labels,
+    tolerance_share,
+    true_relative_poses,
+)
 from tests.scenes import two_room_scene, write_tour
 
 

@@ -17,7 +17,9 @@ from pipeline.files import file_sha256
 from pipeline.hypotheses import generate
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.tour import load_tour
-from pipeline.verify import DEFAULT_MODEL, OnnxVerifier, hypothesis_labels
+from pipeline.verifiers import DEFAULT_MODEL
+from pipeline.verifiers.onnx import OnnxVerifier
+from pipeline.verifiers.oracle import hypothesis_labels
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_SEED = 987_654

@@ -13,10 +13,11 @@ from onnx import TensorProto, helper
 from pipeline import bev as bev_lib
 from pipeline import conventions as cv
 from pipeline.bev import PanoBEV
-from pipeline.data import TourError
+from pipeline.data import ModelError
 from pipeline.files import file_sha256
 from pipeline.hypotheses import Hypotheses
-from pipeline.verify import OnnxVerifier, verifier_inputs
+from pipeline.verifiers.inputs import verifier_inputs
+from pipeline.verifiers.onnx import OnnxVerifier
 
 SIZE = 32
 RESOLUTION = 0.25
@@ -111,22 +112,22 @@ def test_model_card_mismatches_are_refused(tmp_path):
     model = tmp_path / "verifier.onnx"
     _agreement_model(model)
     _write_card(model, sha="0" * 64)
-    with pytest.raises(TourError, match="sha256"):
+    with pytest.raises(ModelError, match="sha256"):
         OnnxVerifier(model)
     _write_card(model, size=64)
-    with pytest.raises(TourError, match="does not match its card"):
+    with pytest.raises(ModelError, match="does not match its card"):
         OnnxVerifier(model)
     model.with_suffix(".json").unlink()
-    with pytest.raises(TourError, match="model card missing"):
+    with pytest.raises(ModelError, match="model card missing"):
         OnnxVerifier(model)
 
 
 def test_geometric_verifier_ranks_right_alignments_first(tmp_path):
     from pipeline import bev
-    from pipeline.geometric import FEATURES, GeometricVerifier, geometric_features
     from pipeline.hypotheses import generate
     from pipeline.tour import load_tour
-    from pipeline.verify import hypothesis_labels
+    from pipeline.verifiers.geometric import FEATURES, GeometricVerifier, geometric_features
+    from pipeline.verifiers.oracle import hypothesis_labels
     from tests.scenes import two_room_scene, write_tour
 
     rooms, panos = two_room_scene()
@@ -174,16 +175,16 @@ def _geometry_model(path, size=SIZE, features=16):
 
 def test_onnx_runner_feeds_the_geometry_input(tmp_path):
     from pipeline import bev
-    from pipeline.geometric import FEATURES, geometric_features
     from pipeline.hypotheses import generate
     from pipeline.tour import load_tour
+    from pipeline.verifiers.geometric import FEATURES, geometric_features
     from tests.scenes import two_room_scene, write_tour
 
     model = tmp_path / "verifier.onnx"
     _geometry_model(model)
     _write_card(model)
     # A two-input model whose card names no geometry input is refused.
-    with pytest.raises(TourError, match="2 inputs"):
+    with pytest.raises(ModelError, match="2 inputs"):
         OnnxVerifier(model)
     card = json.loads(model.with_suffix(".json").read_text())
     names = [*FEATURES, "case_180", "door", "window", "opening"]
@@ -202,18 +203,18 @@ def test_onnx_runner_feeds_the_geometry_input(tmp_path):
     # A card naming a feature this pipeline cannot compute is refused, naming it.
     card["input"]["geometry"]["features"] = ["iou", "sky_colour", *names[2:]]
     model.with_suffix(".json").write_text(json.dumps(card))
-    with pytest.raises(TourError, match="sky_colour"):
+    with pytest.raises(ModelError, match="sky_colour"):
         OnnxVerifier(model)
     # One naming fewer features than the model takes is refused too.
     card["input"]["geometry"]["features"] = names[:-1]
     model.with_suffix(".json").write_text(json.dumps(card))
-    with pytest.raises(TourError, match="does not match its card"):
+    with pytest.raises(ModelError, match="does not match its card"):
         OnnxVerifier(model)
 
 
 def test_the_learned_verifier_is_the_default_when_its_model_is_present(tmp_path):
     from pipeline.options import ReconstructOptions
-    from pipeline.verify import default_verifier_name
+    from pipeline.verifiers import default_verifier_name
 
     model = tmp_path / "verifier.onnx"
     assert default_verifier_name(ReconstructOptions(), model) == "geometric"

@@ -203,17 +203,16 @@ def _options(run: StepRun):  # noqa: ANN202
 
 
 def _handle_error(task, run: StepRun, error: BaseException) -> str:  # noqa: ANN001
-    from pipeline.data import TourError
-    from pipeline.layout_model import LayoutModelError
+    from pipeline.data import ModelError, TourError
 
     if isinstance(error, JobCancelled):
         return "cancelled"
     if isinstance(error, TourError):
         run.fail("invalid_tour", str(error))
         return "failed"
-    if isinstance(error, LayoutModelError):
+    if isinstance(error, ModelError):
         # the deployment's fault, not the upload's: the message names the model file
-        log.error("job %s: layout model unavailable: %s", run.job_id, error)
+        log.error("job %s: model unavailable: %s", run.job_id, error)
         run.fail("model_unavailable", f"server error: {error}")
         return "failed"
     if isinstance(error, SoftTimeLimitExceeded):

@@ -84,7 +84,7 @@ def parse_options(raw: Any) -> dict:
 
 def _served_model(name: str) -> str:
     """A client names one of the server's models (models/<name>), never an arbitrary path."""
-    from pipeline.verify import DEFAULT_MODEL
+    from pipeline.verifiers import DEFAULT_MODEL
 
     folder = DEFAULT_MODEL.parent
     available = sorted(p.name for p in folder.glob("*.onnx")) if folder.is_dir() else []

@@ -4,11 +4,11 @@ Every tour is rendered once with noisy HorizonNet-format predictions beside its
 exact ground truth, so one rendering gives two hypothesis sets: from the GT
 layouts (``zind_data.json``) and from the noisy predicted layouts
 (``horizon_net/``). Hypotheses, oracle labels and inputs come from the pipeline's
-own functions (``hypotheses.generate``, ``verify.hypothesis_labels``,
-``verify.verifier_inputs``): the model is trained on exactly what inference sees.
+own functions (``hypotheses.generate``, ``verifiers.oracle.hypothesis_labels``,
+``verifiers.inputs.verifier_inputs``): the model is trained on exactly what inference sees.
 
 With a ``geometry`` entry in the input spec, each sample also keeps its
-``verify.geometry_inputs`` (the geometric verifier's features), the model's second input.
+``verifiers.inputs.geometry_inputs`` (the geometric verifier's features), the model's second input.
 
 Each tour is cached as ``<cache_dir>/<split>/tour_<seed>.npz`` (uint8 inputs,
 labels, metadata) and its rendered tour directory deleted; an existing file is
@@ -40,14 +40,15 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import Hypotheses, generate
-from pipeline.oracle import (
+from pipeline.tour import load_tour
+from pipeline.verifiers.inputs import geometry_inputs, verifier_inputs
+from pipeline.verifiers.oracle import (
     ROTATION_TOLERANCE_DEG,
     TRANSLATION_TOLERANCE,
     oracle_labels,
     tolerance_share,
+    true_relative_poses,
 )
-from pipeline.tour import load_tour
-from pipeline.verify import geometry_inputs, true_relative_poses, verifier_inputs
 
 SOURCES = ("gt", "horizon_net")
 # Kinds of sample (the ``kind`` row of a cached tour).
@@ -236,7 +237,7 @@ def build_tour(seed: int, split: str, config: dict) -> Path:
 
 
 def oracle_labels_of(hypotheses: Hypotheses, tour) -> np.ndarray:
-    from pipeline.verify import hypothesis_labels
+    from pipeline.verifiers.oracle import hypothesis_labels
 
     labels = hypothesis_labels(hypotheses, tour)
     assert labels is not None, "synthetic tours always carry ground truth"

@@ -5,7 +5,7 @@ second affords a few tens of MFLOPs, so this is a ResNet-18-shaped network with
 fewer, narrower stages on 64 px views. Output: (n, 2) logits, class 1 = match.
 
 With ``geometry_features`` > 0 the network takes a second input, the hypothesis's
-geometric features (``pipeline.verify.geometry_inputs``): a small MLP embeds them and the
+geometric features (``pipeline.verifiers.inputs.geometry_inputs``): a small MLP embeds them and the
 embedding joins the pooled image features before the last layer, so layout evidence
 (a wall through the other room, two rooms overlapping) and texture evidence are weighed
 together, by one trained layer.

@@ -1,10 +1,17 @@
-"""Ground-truth labels of alignment hypotheses: SALVe's definition of a right alignment."""
+"""The oracle verifier: right or wrong from ground truth, by SALVe's definition of a right
+alignment (the method's upper bound, and the labels everything else is trained and scored
+on)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from pipeline import conventions as cv
+from pipeline.data import Tour, TourError
+from pipeline.hypotheses import Hypotheses
+
+#: The SALVe paper's edge threshold: the oracle's scores are 0 or 1, any cut between works.
+PAPER_THRESHOLD = 0.93
 
 #: Largest rotation error (degrees) of a right alignment, by W/D/O type.
 ROTATION_TOLERANCE_DEG = {"door": 7.0, "window": 7.0, "opening": 9.0}
@@ -59,3 +66,35 @@ def tolerance_share(
         aTb_estimated, aTb_true, wdo_types, camera_height_m
     )
     return np.maximum(rotation / tolerance, translation / TRANSLATION_TOLERANCE)
+
+
+def true_relative_poses(hypotheses: Hypotheses, tour: Tour) -> np.ndarray | None:
+    gt = tour.ground_truth
+    if gt is None or any(pid not in gt.wTi for pid in hypotheses.pano_ids):
+        return None
+    wTi = np.array([gt.wTi[pid] for pid in hypotheses.pano_ids])
+    return cv.between(wTi[hypotheses.pano_a], wTi[hypotheses.pano_b])
+
+
+def hypothesis_labels(hypotheses: Hypotheses, tour: Tour) -> np.ndarray | None:
+    aTb_true = true_relative_poses(hypotheses, tour)
+    if aTb_true is None:
+        return None
+    return oracle_labels(hypotheses.aTb, aTb_true, hypotheses.wdo_type, tour.camera_height_m)
+
+
+class OracleVerifier:
+    """Right or wrong from ground truth: the method's upper bound."""
+
+    name = "oracle"
+    default_threshold = PAPER_THRESHOLD
+
+    def score(self, hypotheses, tour, bevs, progress=None) -> np.ndarray:
+        labels = hypothesis_labels(hypotheses, tour)
+        if labels is None:
+            raise TourError(
+                f"{tour.root / 'zind_data.json'}: verifier=oracle needs ground-truth poses of every pano"
+            )
+        if progress is not None:
+            progress(1.0)
+        return labels.astype(np.float64)
