@@ -73,6 +73,15 @@ def worker_command(concurrency: int, name: str | None = None) -> list[str]:
     ]
 
 
+def _terminate_with_parent() -> None:
+    """In the child before exec: SIGTERM when the thread that spawned it is gone (Linux)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 class WorkerSupervisor:
     """Keeps one Celery worker process running next to the API; restarts it if it dies."""
 
@@ -84,8 +93,12 @@ class WorkerSupervisor:
 
     def _spawn(self) -> subprocess.Popen:
         # Its own session: a Ctrl-C in the terminal reaches serve only, which then stops the
-        # worker itself (instead of the supervisor seeing it die and starting another).
-        return subprocess.Popen(self.command, start_new_session=True)
+        # worker itself (instead of the supervisor seeing it die and starting another). And
+        # where serve dies without stopping it (SIGKILL), the kernel sends it SIGTERM: a warm
+        # shutdown that finishes the running task, never an orphan worker taking jobs.
+        return subprocess.Popen(
+            self.command, start_new_session=True, preexec_fn=_terminate_with_parent
+        )
 
     def start(self) -> None:
         self.process = self._spawn()

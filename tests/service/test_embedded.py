@@ -223,7 +223,27 @@ def test_serve_refuses_other_interfaces_without_keys(tmp_path: Path) -> None:
     assert "without API keys" in result.stderr and "PANOPLAN_API_KEYS_FILE" in result.stderr
 
 
-def test_serve_with_keys_requires_them(tmp_path: Path) -> None:
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+def worker_processes(serve_pid: int) -> list[int]:
+    """serve's Celery worker and its pool processes."""
+    workers = children(serve_pid)
+    return workers + [pool for worker in workers for pool in children(worker)]
+
+
+def wait_gone(pids: list[int], timeout: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if alive(p)]
+
+
+def test_serve_with_keys_requires_them_and_stops_its_worker(tmp_path: Path) -> None:
     keys = tmp_path / "keys"
     keys.write_text(f"alice:{KEY_A}\n")
     service = Embedded(tmp_path, PANOPLAN_API_KEYS_FILE=str(keys))
@@ -232,9 +252,25 @@ def test_serve_with_keys_requires_them(tmp_path: Path) -> None:
         assert service.client.get("/v1/jobs").status_code == 401
         assert service.client.get("/v1/jobs", headers=auth()).status_code == 200
         assert "no API keys" not in service.log.read_text()
+        workers = worker_processes(service.process.pid)
+        assert len(workers) >= 2, workers  # the worker and its pool
+    finally:
+        service.stop()  # SIGTERM
+    assert service.process.returncode is not None
+    assert wait_gone(workers) == []
+
+
+def test_serve_killed_leaves_no_worker_behind(tmp_path: Path) -> None:
+    service = Embedded(tmp_path)
+    try:
+        service.wait_ready()
+        workers = worker_processes(service.process.pid)
+        assert workers
+        service.process.kill()  # no chance to stop the worker itself
+        service.process.wait()
+        assert wait_gone(workers) == [], "the worker outlived serve"
     finally:
         service.stop()
-    assert service.process.returncode is not None
 
 
 def children(pid: int) -> list[int]:
