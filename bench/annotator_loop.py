@@ -3,9 +3,9 @@
 Takes finished ``reconstruct`` outputs of tours with ground truth and simulates an annotator
 who gives the true verdict (SALVe's tolerances, ``verifiers.oracle.hypothesis_labels``) on alignments
 in the order the service offers them (``GET /alignments?order=review``,
-``export.review_order``): the floor's expected change first (the chance the floor got an
-alignment wrong times the panos its decision would move); ``--order doubt`` reviews those
-the floor used first, most doubtful first, then the rest, best first, for comparison. After
+``export.review_order``): first those the floor used, most doubtful first, then the rest,
+best first; ``--order impact`` puts first, for comparison, the floor's expected change (the
+chance the floor got an alignment wrong times the panos its decision would move). After
 every 10 decisions they go back through ``run.apply_decisions`` and the stages from the
 assembly on, as
 ``panoplan reconstruct --resume --decisions`` and the service's re-solve do, and the result
@@ -45,25 +45,19 @@ from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 MAX_DECISIONS = 600
 
 
-def doubt_order(alignments: list[dict]) -> list[dict]:
-    """The order to compare with: those the floor used, most doubtful first, then the rest,
-    best first (what a decision would change left out)."""
-    used = [a for a in alignments if a["accepted"]]
-    rest = [a for a in alignments if not a["accepted"]]
-    return sorted(used, key=lambda a: a["score"]) + sorted(rest, key=lambda a: -a["score"])
+def impact_order(alignments: list[dict]) -> list[dict]:
+    """The order to compare with: the floor's expected change first, the chance the floor
+    got an alignment wrong (1 - score for one it used, its score for one it did not) times
+    the panos its decision would move (``impact``); then the review order."""
 
-
-def blocks_order(alignments: list[dict]) -> list[dict]:
-    """Used first, then the rest; inside each, doubt times max(impact, 1)."""
-
-    def key(a: dict) -> tuple[int, float]:
+    def key(a: dict) -> float:
         doubt = 1.0 - a["score"] if a["accepted"] else a["score"]
-        return (0 if a["accepted"] else 1, -doubt * max(a.get("impact", 0), 1))
+        return -doubt * a.get("impact", 0)
 
-    return sorted(alignments, key=key)
+    return sorted(review_order(alignments), key=key)
 
 
-ORDERS = {"review": review_order, "doubt": doubt_order, "blocks": blocks_order}
+ORDERS = {"review": review_order, "impact": impact_order}
 
 
 def to_review(

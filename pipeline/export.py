@@ -259,18 +259,16 @@ def alignments_json(
 
 
 def review_order(alignments: list[dict]) -> list[dict]:
-    """Alignments in the order an annotator should review them: the expected change of the
-    floor first, the chance that the floor got the alignment wrong (1 - score for one it
-    used, its score for one it did not) times the panos that would move (``impact``). Then,
-    where that is equal, those the floor used, most doubtful first, and the rest, best
-    first."""
-
-    def key(a: dict) -> tuple[float, int, float]:
-        score, used = float(a.get("score", 0.0)), bool(a.get("accepted"))
-        doubt = 1.0 - score if used else score
-        return (-doubt * int(a.get("impact", 0)), 0 if used else 1, score if used else -score)
-
-    return sorted(alignments, key=key)
+    """Alignments in the order an annotator should review them: first those the floor
+    used, most doubtful (lowest score) first, since a wrong one there misplaces rooms; then
+    the rest, best first, since a right one there can join what is missing. (Ranking by the
+    floor's expected change, doubt times ``impact``, did worse on the validation floors:
+    ``docs/experiments.md``.)"""
+    used = [a for a in alignments if a.get("accepted")]
+    rest = [a for a in alignments if not a.get("accepted")]
+    return sorted(used, key=lambda a: a.get("score", 0.0)) + sorted(
+        rest, key=lambda a: -a.get("score", 0.0)
+    )
 
 
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:

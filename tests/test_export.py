@@ -1,4 +1,4 @@
-"""What an annotator is shown first: the decisions that would change the floor most."""
+"""What an annotator is shown: how much each decision would move, and in which order."""
 
 from __future__ import annotations
 
@@ -46,5 +46,5 @@ def test_impact_and_review_order():
         {"id": f"h{k}", "score": s, "accepted": bool(poses.accepted[k]), "impact": int(impact[k])}
         for k, s in enumerate(scores)
     ]
-    # expected change: h3 0.7, h1 0.4, h4 0.2; then used, most doubtful first; then the rest
-    assert [a["id"] for a in review_order(items)] == ["h3", "h1", "h4", "h2", "h0", "h6", "h5"]
+    # used, most doubtful first; then the rest, best first
+    assert [a["id"] for a in review_order(items)] == ["h1", "h2", "h0", "h6", "h3", "h5", "h4"]

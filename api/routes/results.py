@@ -130,10 +130,9 @@ def list_alignments(
     order: Annotated[
         Literal["score", "review"],
         Query(
-            description="score: best first. review: the decisions expected to change the floor "
-            "most first (the chance the floor got an alignment wrong times the panos its "
-            "decision would move, `impact`), then those the floor used, most doubtful first, "
-            "then the rest, best first."
+            description="score: best first. review: what to review first (those the floor "
+            "used, most doubtful first, then the rest, best first); each item's `impact` "
+            "says how many panos its decision would move."
         ),
     ] = "score",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
