@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import shutil
 import time
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from api.core.config import Settings
 from api.db import Job, session_scope, utcnow
@@ -24,8 +25,42 @@ def remove_stale_staging(settings: Settings) -> None:
             shutil.rmtree(folder, ignore_errors=True)
 
 
+def expire_abandoned_uploads(settings: Settings) -> list[str]:
+    """Incremental uploads never committed within ``upload_ttl_s`` fail as upload_expired
+    and lose their files (each by compare-and-set: a commit at the same moment wins)."""
+    now = utcnow()
+    cutoff = now - dt.timedelta(seconds=settings.upload_ttl_s)
+    expired, notify = [], []
+    with session_scope(settings.resolved_database_url) as session:
+        stale = session.execute(
+            select(Job).where(Job.state == "uploading", Job.created_at <= cutoff)
+        ).scalars()
+        for job in stale.all():
+            won = session.execute(
+                update(Job)
+                .where(Job.id == job.id, Job.state == "uploading", Job.generation == job.generation)
+                .values(generation=Job.generation + 1)
+            ).rowcount
+            if won != 1:
+                continue
+            session.refresh(job)
+            message = (
+                f"the upload was not committed within {settings.upload_ttl_s} s "
+                "(PANOPLAN_UPLOAD_TTL_S); its files were removed: create the job again"
+            )
+            if flow.finish_job(settings, session, job, "failed", "upload_expired", message):
+                notify.append(job.id)
+            flow.remove_job_files(settings, job.id)
+            job.files_removed_at = now
+            expired.append(job.id)
+    for job_id in notify:  # after the commit: the webhook reads the record
+        flow.queue_webhook(settings, job_id)
+    return expired
+
+
 def remove_expired(settings: Settings) -> list[str]:
     remove_stale_staging(settings)
+    expire_abandoned_uploads(settings)
     now = utcnow()
     with session_scope(settings.resolved_database_url) as session:
         jobs = (

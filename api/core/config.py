@@ -56,6 +56,12 @@ class Settings(BaseSettings):
     )
 
     # Results.
+    upload_ttl_s: int = Field(
+        86400,
+        gt=0,
+        description="An incremental upload not committed this long after its creation fails "
+        "as upload_expired and its files are removed.",
+    )
     retention_s: int = Field(
         7 * 24 * 3600, ge=60, description="Seconds a finished job's files are kept."
     )

@@ -758,6 +758,31 @@ def test_retention_removes_files_and_says_so(settings: Settings, tour: Path) -> 
     )
 
 
+def test_abandoned_incremental_uploads_expire(settings: Settings) -> None:
+    import datetime as dt
+
+    from api.retention import remove_expired
+
+    settings = settings.model_copy(update={"upload_ttl_s": 3600})
+    client = client_for(settings)
+    old = client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth()).json()
+    fresh = client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth()).json()
+    for job in (old, fresh):
+        put = client.put(f"/v1/jobs/{job['id']}/panos/a.jpg", content=jpeg_bytes(), headers=auth())
+        assert put.status_code == 201
+    with session_scope(settings.resolved_database_url) as session:
+        session.get(Job, old["id"]).created_at = utcnow() - dt.timedelta(seconds=3601)
+    remove_expired(settings)
+    expired = client.get(f"/v1/jobs/{old['id']}", headers=auth()).json()
+    assert expired["state"] == "failed" and expired["error"]["code"] == "upload_expired"
+    assert "PANOPLAN_UPLOAD_TTL_S" in expired["error"]["message"]
+    assert not flow.job_paths(settings, old["id"]).root.exists()
+    assert_error(client.post(f"/v1/jobs/{old['id']}/commit", headers=auth()), 409, "wrong_state")
+    # the fresh one is untouched
+    assert client.get(f"/v1/jobs/{fresh['id']}", headers=auth()).json()["state"] == "uploading"
+    assert (flow.job_paths(settings, fresh["id"]).tour / "panos" / "a.jpg").is_file()
+
+
 def test_health_ready_metrics(client: TestClient, settings: Settings, tour: Path) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz")
