@@ -206,7 +206,10 @@ async def create_job(
     try:
         options = parse_options(form.get("options"))
         webhook = await run_in_threadpool(parse_webhook, form.get("webhook"), settings)
-        job_id, existing = new_job_id(session, caller, _text(form.get("id")))
+        # database calls run in the thread pool: the event loop serves the others meanwhile
+        job_id, existing = await run_in_threadpool(
+            new_job_id, session, caller, _text(form.get("id"))
+        )
         if existing is not None:
             return _accepted(existing, settings, 200)
         panos = [f for f in form.getlist("panos") if isinstance(f, UploadFile)]
@@ -250,16 +253,21 @@ async def create_job(
         phase="enqueued",
         touched_at=utcnow(),
     )
+    await run_in_threadpool(_save_and_dispatch, session, job, settings)
+    return _accepted(job, settings, 202)
+
+
+def _save_and_dispatch(session: Session, job: Job, settings: Settings) -> None:
+    """Commit a new one-shot job and queue its first stage (its files are in place)."""
     session.add(job)
     try:
         session.commit()
     except Exception:
         session.rollback()
-        flow.remove_job_files(settings, job_id)
+        flow.remove_job_files(settings, job.id)
         raise
-    await run_in_threadpool(flow.dispatch, settings, job_id)
+    flow.dispatch(settings, job.id)
     session.refresh(job)
-    return _accepted(job, settings, 202)
 
 
 def _text(value: Any) -> str | None:
@@ -347,7 +355,7 @@ async def _create_incremental(
     webhook = await run_in_threadpool(
         parse_webhook, str(create.webhook) if create.webhook else None, settings
     )
-    job_id, existing = new_job_id(session, caller, create.id)
+    job_id, existing = await run_in_threadpool(new_job_id, session, caller, create.id)
     if existing is not None:
         return _accepted(existing, settings, 200)
     paths = flow.job_paths(settings, job_id)
@@ -363,9 +371,13 @@ async def _create_incremental(
         stage_progress={},
         timings={},
     )
+    await run_in_threadpool(_save, session, job)
+    return _accepted(job, settings, 201)
+
+
+def _save(session: Session, job: Job) -> None:
     session.add(job)
     session.commit()
-    return _accepted(job, settings, 201)
 
 
 @router.get("", summary="List the caller's jobs")
