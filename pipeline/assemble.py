@@ -424,18 +424,19 @@ class Assembler:
         self._contact_cache: dict[tuple, tuple[int, bool]] = {}
         self._merge_cache: dict[tuple, tuple | None] = {}
 
-    def _clash(self, p: int, q: int, pTq: np.ndarray) -> bool:
-        """``RoomShapes.clash`` of q at ``pTq`` in p's frame (memoised)."""
-        key = (p, q, np.round(pTq, 3).tobytes())
+    def _clash(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> bool:
+        """``RoomShapes.clash`` of q at ``pTq`` in p's frame (memoised by ``rounded``, the
+        pose to a millimetre, as bytes)."""
+        key = (p, q, rounded)
         cached = self._clash_cache.get(key)
         if cached is None:
             cached = self._clash_cache[key] = self.shapes.clash(p, q, pTq)
         return cached
 
-    def _contact(self, p: int, q: int, pTq: np.ndarray) -> tuple[int, bool]:
+    def _contact(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> tuple[int, bool]:
         """(door conflicts, one room) of q at ``pTq`` in p's frame, which do not clash
-        (memoised). One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
-        key = (p, q, np.round(pTq, 3).tobytes())
+        (memoised like ``_clash``). One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
+        key = (p, q, rounded)
         cached = self._contact_cache.get(key)
         if cached is None:
             doors = self.doors.conflicts(p, q, pTq, self.settings.door_match_m)
@@ -467,17 +468,22 @@ class Assembler:
         distance = np.hypot(relative[..., 0], relative[..., 1])
         near = distance < self.shapes.radius[A][:, None] + self.shapes.radius[B][None, :]
         self._merge_cache[key] = None
-        close = list(zip(*np.nonzero(near), strict=True))
+        close_i, close_j = np.nonzero(near)
+        rounded = np.round(relative[close_i, close_j], 3)  # the memo keys, all at once
+        close = [
+            (int(i), int(j), int(A[i]), int(B[j]), rounded[n].tobytes())
+            for n, (i, j) in enumerate(zip(close_i, close_j, strict=True))
+        ]
         if not cluster.forced:  # any clash refuses the merge: nothing else needs computing
-            for i, j in sorted(close, key=lambda ij: distance[ij]):  # nearest clash first
-                if self._clash(int(A[i]), int(B[j]), relative[i, j]):
+            for i, j, p, q, r in sorted(close, key=lambda c: distance[c[0], c[1]]):
+                if self._clash(p, q, relative[i, j], r):  # nearest clash first
                     return None
         doors = 0
         stacked = []  # pairs whose rooms would be one room: their views must agree on it
-        for i, j in close:
-            if cluster.forced and self._clash(int(A[i]), int(B[j]), relative[i, j]):
+        for i, j, p, q, r in close:
+            if cluster.forced and self._clash(p, q, relative[i, j], r):
                 continue  # an accepted merge keeps its clashes; they have no contact terms
-            d, one_room = self._contact(int(A[i]), int(B[j]), relative[i, j])
+            d, one_room = self._contact(p, q, relative[i, j], r)
             doors += d
             if one_room:
                 stacked.append((i, j))

@@ -102,18 +102,23 @@ def compose(aTb: np.ndarray, bTc: np.ndarray) -> np.ndarray:
     aTb = np.asarray(aTb, dtype=np.float64)
     bTc = np.asarray(bTc, dtype=np.float64)
     c, s = np.cos(aTb[..., 2]), np.sin(aTb[..., 2])
-    x = aTb[..., 0] + c * bTc[..., 0] - s * bTc[..., 1]
-    y = aTb[..., 1] + s * bTc[..., 0] + c * bTc[..., 1]
-    return np.stack([x, y, wrap_angle(aTb[..., 2] + bTc[..., 2])], axis=-1)
+    # written into one array, not stacked: the search calls this on tiny arrays, often
+    out = np.empty(np.broadcast_shapes(aTb.shape, bTc.shape))
+    out[..., 0] = aTb[..., 0] + c * bTc[..., 0] - s * bTc[..., 1]
+    out[..., 1] = aTb[..., 1] + s * bTc[..., 0] + c * bTc[..., 1]
+    out[..., 2] = wrap_angle(aTb[..., 2] + bTc[..., 2])
+    return out
 
 
 def inverse(aTb: np.ndarray) -> np.ndarray:
     """(aTb)^-1 = bTa."""
     aTb = np.asarray(aTb, dtype=np.float64)
     c, s = np.cos(aTb[..., 2]), np.sin(aTb[..., 2])
-    x = -(c * aTb[..., 0] + s * aTb[..., 1])
-    y = -(-s * aTb[..., 0] + c * aTb[..., 1])
-    return np.stack([x, y, wrap_angle(-aTb[..., 2])], axis=-1)
+    out = np.empty(aTb.shape)
+    out[..., 0] = -(c * aTb[..., 0] + s * aTb[..., 1])
+    out[..., 1] = -(-s * aTb[..., 0] + c * aTb[..., 1])
+    out[..., 2] = wrap_angle(-aTb[..., 2])
+    return out
 
 
 def between(wTa: np.ndarray, wTb: np.ndarray) -> np.ndarray:
