@@ -208,7 +208,12 @@ def _handle_error(task, run: StepRun, error: BaseException) -> str:  # noqa: ANN
     if isinstance(error, JobCancelled):
         return "cancelled"
     if isinstance(error, TourError):
-        run.fail("invalid_tour", str(error))
+        # the caller knows its files by their names in the tour, not by the server's paths
+        paths = flow.job_paths(run.settings, run.job_id)
+        message = str(error)
+        for folder in (paths.tour, paths.out, paths.root):
+            message = message.replace(f"{folder}/", "").replace(str(folder), "the tour")
+        run.fail("invalid_tour", message)
         return "failed"
     if isinstance(error, ModelError):
         # the deployment's fault, not the upload's: the message names the model file

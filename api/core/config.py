@@ -56,6 +56,12 @@ class Settings(BaseSettings):
     )
 
     # Results.
+    max_active_jobs_per_key: int | None = Field(
+        None,
+        ge=1,
+        description="Most jobs one API key may have uploading, queued or running at once "
+        "(429 quota_exceeded beyond); no limit when unset.",
+    )
     upload_ttl_s: int = Field(
         86400,
         gt=0,

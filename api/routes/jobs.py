@@ -16,7 +16,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import TypeAdapter, ValidationError
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -114,9 +114,34 @@ def parse_webhook(raw: Any, settings: Settings) -> str | None:
     return value
 
 
-def new_job_id(session: Session, caller: Caller, requested: str | None) -> tuple[str, Job | None]:
-    """A fresh id, or the client's own; the caller's existing job of that id makes the retry safe."""
+def check_quota(session: Session, caller: Caller, settings: Settings) -> None:
+    """429 where the caller already has ``max_active_jobs_per_key`` jobs uploading, queued
+    or running (no limit by default)."""
+    limit = settings.max_active_jobs_per_key
+    if limit is None:
+        return
+    active = session.execute(
+        select(func.count())
+        .select_from(Job)
+        .where(Job.owner == caller.name, Job.state.in_(("uploading", *ACTIVE_STATES)))
+    ).scalar_one()
+    if active >= limit:
+        raise ApiError(
+            429,
+            "quota_exceeded",
+            f"this key has {active} jobs uploading, queued or running, the most allowed "
+            f"(PANOPLAN_MAX_ACTIVE_JOBS_PER_KEY={limit}); wait for one to end",
+            {"active": active, "limit": limit},
+        )
+
+
+def new_job_id(
+    session: Session, caller: Caller, requested: str | None, settings: Settings
+) -> tuple[str, Job | None]:
+    """A fresh id, or the client's own; the caller's existing job of that id makes the retry
+    safe (and is answered whatever the quota)."""
     if requested is None:
+        check_quota(session, caller, settings)
         return uuid.uuid4().hex, None
     if not uploads.JOB_ID.match(requested):
         raise ApiError(
@@ -127,6 +152,7 @@ def new_job_id(session: Session, caller: Caller, requested: str | None) -> tuple
         )
     existing = get_job(session, requested)
     if existing is None:
+        check_quota(session, caller, settings)
         return requested, None
     if existing.owner == caller.name:
         return requested, existing
@@ -208,7 +234,7 @@ async def create_job(
         webhook = await run_in_threadpool(parse_webhook, form.get("webhook"), settings)
         # database calls run in the thread pool: the event loop serves the others meanwhile
         job_id, existing = await run_in_threadpool(
-            new_job_id, session, caller, _text(form.get("id"))
+            new_job_id, session, caller, _text(form.get("id")), settings
         )
         if existing is not None:
             return _accepted(existing, settings, 200)
@@ -355,7 +381,7 @@ async def _create_incremental(
     webhook = await run_in_threadpool(
         parse_webhook, str(create.webhook) if create.webhook else None, settings
     )
-    job_id, existing = await run_in_threadpool(new_job_id, session, caller, create.id)
+    job_id, existing = await run_in_threadpool(new_job_id, session, caller, create.id, settings)
     if existing is not None:
         return _accepted(existing, settings, 200)
     paths = flow.job_paths(settings, job_id)

@@ -204,6 +204,24 @@ def test_webhooks_go_to_public_addresses_only(
     assert leftovers(settings) == []
 
 
+def test_a_per_key_quota_of_active_jobs(settings: Settings, tour: Path) -> None:
+    client = client_for(settings, max_active_jobs_per_key=2)
+    first = create(client, tour, id="quota-1")
+    assert first.status_code == 202
+    assert (
+        client.post("/v1/jobs", json={"upload": "incremental"}, headers=auth()).status_code == 201
+    )
+    error = assert_error(create(client, tour), 429, "quota_exceeded", "MAX_ACTIVE_JOBS_PER_KEY")
+    assert error["details"] == {"active": 2, "limit": 2}
+    # a retry of a job it has is answered, and another key has its own quota
+    assert create(client, tour, id="quota-1").status_code == 200
+    assert create(client, tour, key=KEY_B).status_code == 202
+    # once a job ends, there is room again
+    client.post(f"/v1/jobs/{first.json()['id']}/cancel", headers=auth())
+    assert create(client, tour).status_code == 202
+    assert list(settings.staging_dir.glob("*")) == []  # the refused upload left nothing
+
+
 def test_client_chosen_id_makes_a_retried_create_safe(client: TestClient, tour: Path) -> None:
     first = create(client, tour, id="house-7")
     assert first.status_code == 202 and first.json()["id"] == "house-7"

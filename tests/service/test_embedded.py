@@ -260,19 +260,6 @@ def test_serve_with_keys_requires_them_and_stops_its_worker(tmp_path: Path) -> N
     assert wait_gone(workers) == []
 
 
-def test_serve_killed_leaves_no_worker_behind(tmp_path: Path) -> None:
-    service = Embedded(tmp_path)
-    try:
-        service.wait_ready()
-        workers = worker_processes(service.process.pid)
-        assert workers
-        service.process.kill()  # no chance to stop the worker itself
-        service.process.wait()
-        assert wait_gone(workers) == [], "the worker outlived serve"
-    finally:
-        service.stop()
-
-
 def children(pid: int) -> list[int]:
     found = []
     for task in Path(f"/proc/{pid}/task").iterdir():
@@ -299,3 +286,13 @@ def test_serve_restarts_a_killed_worker_and_the_job_finishes(
     results = validate_results(embedded.client, job, big_tour, key="")
     assert job["stages"]["verify"]["count"] == job["stages"]["hypotheses"]["count"]
     assert len(results["alignments"]) == job["stages"]["hypotheses"]["count"]
+
+
+# Last in this module: it kills the module's service.
+def test_serve_killed_leaves_no_worker_behind(embedded: Embedded) -> None:
+    embedded.wait_ready()
+    workers = worker_processes(embedded.process.pid)
+    assert workers
+    embedded.process.kill()  # no chance to stop the worker itself
+    embedded.process.wait()
+    assert wait_gone(workers) == [], "the worker outlived serve"

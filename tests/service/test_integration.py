@@ -201,12 +201,24 @@ def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> No
 def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_path: Path) -> None:
     tour = tmp_path / "tour"
     shutil.copytree(synth_tour, tour)
+    # Refused at upload: a zind_data.json the layout stage could not read.
     (tour / "zind_data.json").write_text('{"not_merger": {}}')
+    answer = stack.client.post(
+        "/v1/jobs", files=tour_files(tour), data={"options": "{}"}, headers=auth()
+    )
+    assert answer.status_code == 422 and answer.json()["error"]["code"] == "invalid_layout"
+    assert "zind_data.json" in answer.json()["error"]["message"]
+    # Accepted, and failed by the layout stage: what only the whole tour shows (a layout
+    # that names no uploaded pano).
+    zind = json.loads((synth_tour / "zind_data.json").read_text())
+    (tour / "zind_data.json").write_text(json.dumps(zind).replace("_pano_", "_photo_"))
     job = submit(stack, tour)
     job = stack.wait_state(job["id"], ("succeeded", "failed"), 30)
     assert job["state"] == "failed"
     assert job["error"]["code"] == "invalid_tour" and job["error"]["stage"] == "layout"
-    assert "zind_data.json" in job["error"]["message"] and "merger" in job["error"]["message"]
+    message = job["error"]["message"]
+    assert message.startswith("zind_data.json: names none of the panos"), message
+    assert str(stack.data_dir) not in message  # no server path
     answer = stack.client.get(f"/v1/jobs/{job['id']}/floorplan.geojson", headers=auth())
     assert answer.status_code == 409 and answer.json()["error"]["code"] == "not_ready"
 
@@ -360,14 +372,13 @@ def test_worker_killed_mid_verification_and_the_job_still_finishes(
 
 
 def test_redis_restarted_mid_job_and_the_job_still_finishes(
-    own_stack: tuple[Service, RedisServer], big_tour: Path
+    own_stack: tuple[Service, RedisServer], big_tour: Path, synth_tour: Path
 ) -> None:
     service, redis = own_stack
     service.start_worker(concurrency=1)
     service.wait_ready(60)
-    tour = big_tour
-    job = submit(service, tour, BIG_OPTIONS)
-    queued = submit(service, tour, BIG_OPTIONS)  # waits in the queue behind the first's steps
+    job = submit(service, big_tour, BIG_OPTIONS)
+    queued = submit(service, synth_tour)  # waits in the queue behind the first's steps
     wait_stage(service, job["id"], "verify", 60)
     redis.stop()  # no persistence: every queued message is gone
     time.sleep(1.5)
@@ -376,7 +387,7 @@ def test_redis_restarted_mid_job_and_the_job_still_finishes(
     service.api.terminate()
     service.api.wait()
     service.start_api()
-    for job_id in (job["id"], queued["id"]):
+    for job_id, tour in ((job["id"], big_tour), (queued["id"], synth_tour)):
         done = service.wait_state(job_id, ("succeeded", "failed"), 120)
         assert done["state"] == "succeeded", done
         validate_results(service.client, done, tour)
