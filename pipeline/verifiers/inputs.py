@@ -62,8 +62,12 @@ def verifier_inputs(
     channels: list[str],
     layouts: dict | None = None,
     door_resolution_m: float | None = None,
+    cache: dict | None = None,
 ) -> np.ndarray:
     """(n, 3 * len(channels) or 1 per mask, size, size) float32 in [0, 1]: each hypothesis's aligned views.
+
+    ``cache``: a dict kept across calls on one tour's batches, so that each pano's planes
+    are downsampled, and its own views drawn, once per tour and not once per batch.
 
     Views a are pano a's BEVs resampled to (size, resolution); views b are pano
     b's BEVs warped by aTb into a's frame. Colour views are RGB. ``door_*`` views
@@ -84,8 +88,9 @@ def verifier_inputs(
     # Each pano's planes are first area-downsampled once to twice the output
     # resolution: warping the 0.02 m BEV straight to a coarse grid would alias its
     # texture (one source pixel in 7), and warping a small source is faster.
-    small_cache: dict[tuple[str, str, float], np.ndarray] = {}
-    own_cache: dict[tuple, np.ndarray] = {}
+    cache = {} if cache is None else cache
+    small_cache: dict[tuple[str, str, float], np.ndarray] = cache.setdefault("small", {})
+    own_cache: dict[tuple, np.ndarray] = cache.setdefault("own", {})
 
     def small(pano: str, attribute: str, work_resolution: float) -> np.ndarray:
         key = (pano, attribute, work_resolution)

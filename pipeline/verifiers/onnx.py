@@ -149,6 +149,7 @@ class OnnxVerifier:
             # All at once: the per-pano preparation (room shapes, downsampled views) is then
             # done once per call, not once per batch.
             geometry = geometry_inputs(hypotheses, tour, bevs, self.card.geometry_features)
+        views: dict = {}  # each pano's downsampled planes and own views, for every batch
         for start in range(0, n, self.batch_size):
             index = np.arange(start, min(start + self.batch_size, n))
             inputs = verifier_inputs(
@@ -159,6 +160,7 @@ class OnnxVerifier:
                 self.card.channels,
                 layouts=None if tour is None else tour.layouts,
                 door_resolution_m=self.card.door_resolution_m,
+                cache=views,
             )
             scores[index] = self.score_inputs(inputs, None if geometry is None else geometry[index])
             if progress is not None:
