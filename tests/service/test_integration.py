@@ -87,6 +87,29 @@ def wait_stage(service: Service, job_id: str, stage: str, timeout: float = 30) -
     raise TimeoutError(f"job {job_id} never ran {stage}")
 
 
+class ProgressLog:
+    """Every progress figure a job showed while it was polled."""
+
+    def __init__(self) -> None:
+        self.overall: list[float] = []
+        self.per_stage: dict[str, list[float]] = {}
+
+    def add(self, job: dict) -> dict:
+        self.overall.append(job["progress"])
+        for name, stage in job["stages"].items():
+            self.per_stage.setdefault(name, []).append(stage["progress"])
+        return job
+
+    def check(self, moving: tuple[str, ...]) -> None:
+        """Progress never goes back, overall or per stage, and ``moving`` stages showed
+        figures between 0 and 1 (they report as they go)."""
+        assert self.overall == sorted(self.overall), "overall progress never goes back"
+        for name, values in self.per_stage.items():
+            assert values == sorted(values), (name, values)
+        for name in moving:
+            assert any(0 < p < 1 for p in self.per_stage[name]), (name, self.per_stage[name])
+
+
 def test_one_shot_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
     job = submit(stack, synth_tour, {"seed": 1, "layouts": "gt"})
     job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
@@ -137,30 +160,6 @@ def test_annotator_decisions_re_solve_the_floorplan(stack: Service, synth_tour: 
     kept = {a["id"]: a for a in results["alignments"]}
     assert all(kept[a["id"]]["decision"] == "reject" for a in used)
     assert not any(kept[a["id"]]["accepted"] for a in used)
-
-
-def test_progress_is_reported_while_it_runs(stack: Service, big_tour: Path) -> None:
-    job = submit(stack, big_tour, BIG_OPTIONS)
-    progress, stages = [], set()
-    per_stage: dict[str, list[float]] = {}
-    while job["state"] not in ("succeeded", "failed"):
-        time.sleep(0.1)
-        job = get_job(stack, job["id"])
-        progress.append(job["progress"])
-        stages.add(job["stage"])
-        for name, stage in job["stages"].items():
-            per_stage.setdefault(name, []).append(stage["progress"])
-    assert job["state"] == "succeeded", job
-    assert progress == sorted(progress), "overall progress never goes back"
-    assert len({p for p in progress if 0 < p < 1}) >= 5, progress
-    assert {"bev", "verify"} <= stages, stages
-    for name, values in per_stage.items():
-        assert values == sorted(values), (name, values)
-    # The real stages report as they go: bev per pano, verify per finished chunk.
-    for name in ("bev", "verify"):
-        assert any(0 < p < 1 for p in per_stage[name]), (name, per_stage[name])
-    assert all(s["seconds"] >= 0 for s in job["stages"].values())
-    validate_results(stack.client, job, big_tour)
 
 
 def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
@@ -223,10 +222,18 @@ def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_pa
     assert answer.status_code == 409 and answer.json()["error"]["code"] == "not_ready"
 
 
-def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, big_tour: Path) -> None:
+def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
+    """Progress is reported while the job runs (bev per pano, verify per chunk); a cancel
+    stops the running stage promptly; a restart resumes where it stopped."""
     job = submit(stack, big_tour, BIG_OPTIONS)
-    wait_stage(stack, job["id"], "verify", 60)
-    time.sleep(0.3)
+    before = ProgressLog()
+    deadline = time.monotonic() + 60
+    while not (job["stage"] == "verify" and job["stages"]["verify"]["progress"] > 0):
+        assert job["state"] in ("queued", "running") and time.monotonic() < deadline, job
+        time.sleep(0.1)
+        job = before.add(get_job(stack, job["id"]))
+    before.check(moving=("bev",))
+    assert len({p for p in before.overall if 0 < p < 1}) >= 5, before.overall
     log = stack.logs / "worker0.log"
     cancelled_before = log.read_text().count("'cancelled'")
     started = time.monotonic()
@@ -250,8 +257,13 @@ def test_cancel_stops_the_running_stage_and_restart_resumes(stack: Service, big_
     # Restart resumes at the first unfinished stage (verify), keeping the earlier stages' work.
     restarted = stack.client.post(f"/v1/jobs/{job['id']}/restart", headers=auth())
     assert restarted.status_code == 202
-    done = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    after, done = ProgressLog(), restarted.json()
+    deadline = time.monotonic() + 90
+    while done["state"] not in ("succeeded", "failed") and time.monotonic() < deadline:
+        time.sleep(0.1)
+        done = after.add(get_job(stack, job["id"]))
     assert done["state"] == "succeeded", done
+    after.check(moving=("verify",))
     for stage, seconds in kept.items():
         assert done["stages"][stage]["seconds"] == seconds, stage  # not run again
     assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
