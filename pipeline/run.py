@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import pickle
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,12 @@ def _no_progress(stage: str, fraction: float) -> None:
     return None
 
 
+#: What every stage result file starts with: the format and its version. Results are
+#: compressed (zlib level 1: the BEV planes shrink about 2.7x for a second of CPU on a
+#: 32-pano tour), and one written by another version is refused, not misread.
+STATE_HEADER = b"panoplan-stage-result 1\n"
+
+
 @dataclass(frozen=True)
 class Workspace:
     """Where a job's stage outputs live: ``out_dir/.work``."""
@@ -52,11 +59,18 @@ class Workspace:
         return self.path(name).is_file()
 
     def save(self, name: str, value: Any) -> None:
-        atomic_write_bytes(self.path(name), pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        atomic_write_bytes(self.path(name), STATE_HEADER + zlib.compress(data, 1))
 
     def load(self, name: str) -> Any:
-        with self.path(name).open("rb") as handle:
-            return pickle.load(handle)
+        path = self.path(name)
+        data = path.read_bytes()
+        if not data.startswith(STATE_HEADER):
+            raise TourError(
+                f"{path}: a stage result of another panoplan version; run again without "
+                "--resume (or restart the job from scratch)"
+            )
+        return pickle.loads(zlib.decompress(data[len(STATE_HEADER) :]))
 
     def first_unfinished(self) -> str | None:
         return next((stage for stage in STAGES if not self.done(stage)), None)

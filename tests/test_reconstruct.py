@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 
 import cv2
@@ -300,6 +301,20 @@ def test_resume_refuses_other_options(tour_dir, tmp_path, capsys):
         ]
     )
     assert code == 2 and "other options" in capsys.readouterr().err
+
+
+def test_stage_results_of_another_version_are_refused(tour_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _reconstruct(tour_dir, out) == 0
+    workspace = Workspace(out)
+    # compressed, with the format's header
+    assert workspace.path("bev").read_bytes().startswith(b"panoplan-stage-result 1\n")
+    # a result written by another version (here: a bare pickle) is refused, not misread
+    workspace.path("verify").write_bytes(pickle.dumps({"scores": []}))
+    workspace.path("assemble").unlink()
+    code = _reconstruct(tour_dir, out, "--resume")
+    err = capsys.readouterr().err
+    assert code == 2 and "verify.pkl: a stage result of another panoplan version" in err, err
 
 
 def _reconstruct(tour_dir, out, *extra) -> int:
