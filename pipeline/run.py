@@ -3,11 +3,11 @@
 Every stage is declared once, in :data:`PIPELINE`: its name, its function, the earlier
 outputs it reads, what its count counts, its share of a run's time (for progress) and
 whether an annotator's decisions make it run again. The CLI runs :func:`reconstruct`; the
-Celery worker runs :func:`run_stage` one
-stage at a time (and :func:`verify_chunk` / :func:`join_verify` to fan the
-verification out). A stage's output is written atomically to
-``OUT_DIR/.work/<stage>.pkl``, so an interrupted job resumes at the first
-unfinished stage. Big arrays stay on disk, never in a broker message.
+Celery worker runs :func:`run_stage` one stage at a time (and :func:`verify_chunk` /
+:func:`join_verify` to fan the verification out). A stage's output is written atomically
+to ``OUT_DIR/.work/<stage>.pkl`` (compressed, behind a :data:`STATE_HEADER` naming its
+format's version), so an interrupted job resumes at the first unfinished stage. Big arrays
+stay on disk, never in a broker message.
 """
 
 from __future__ import annotations
