@@ -84,9 +84,10 @@ def check_image(data: bytes, name: str, settings: Settings) -> ImageInfo:
             {"filename": name, "width": header.width, "height": header.height},
         )
     try:
-        return validate.check_panorama(data, name)
+        validate.check_complete(data, name, header)
     except validate.InputError as error:
         raise ApiError(422, error.code, str(error), {"filename": name}) from None
+    return header
 
 
 def layout_target(name: str) -> str:

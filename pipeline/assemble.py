@@ -32,8 +32,8 @@ break by candidate index) and bounded by work, not by the clock, so a floor gets
 arrangement on every machine: after ``beam_evaluations`` merge evaluations the remaining
 merges are taken greedily, and the completion pass stops after ``completion_evaluations``.
 ``time_budget_s`` is only a safety bound for a machine too slow or a floor too big: where
-the beam reaches it first, the rest is greedy and the report says so. The chosen hypotheses (those agreeing with the final arrangement) are
-the pose graph's edges.
+the beam reaches it first, the rest is greedy and the report says so. The chosen
+hypotheses (those agreeing with the final arrangement) are the pose graph's edges.
 
 An annotator's decisions override: a rejected hypothesis counts for nothing and is never
 chosen; an accepted one is merged first, whatever its score and the clash test.
@@ -620,7 +620,7 @@ class Assembler:
                 if result is None or result[2] > 0:
                     continue
                 c = self.clusters[k]
-                other = int(state.group_of[c.b] if in_main_a[k] else state.group_of[c.a])
+                other = int(others[k])
                 # the other group's place in the main frame, to a wall thickness and 10 deg
                 if in_main_a[k]:
                     moved = result[4][0]
@@ -631,12 +631,13 @@ class Assembler:
                         state.poses[state.members(other)[0]],
                     )
                 place = np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
+                # per place: the most evident proposal, and how many hypotheses put it there
                 known = proposals.setdefault(other, {})
-                support = len(c.members) + (known[place][3] if place in known else 0)
-                if place not in known or known[place][0] < result[1]:
-                    known[place] = (result[1], int(k), result, support)
-                else:
-                    known[place] = (*known[place][:3], support)
+                best = known.get(place)
+                support = len(c.members) + (best[3] if best else 0)
+                if best is None or best[0] < result[1]:
+                    best = (result[1], int(k), result)
+                known[place] = (*best[:3], support)
             unique = [
                 only
                 for p in proposals.values()

@@ -110,9 +110,9 @@ def room_layout_from_zind(
             triples = finite(
                 np.asarray(flat, dtype=np.float64).reshape(-1, 3, 2), where, f"'{key}'"
             )
-        except (TypeError, ValueError) as error:
-            if isinstance(error, InputError):
-                raise
+        except InputError:
+            raise
+        except (TypeError, ValueError):
             raise TourError(
                 f"{where}: '{key}' must hold 3 points per object (two ends and [bottom, top])"
             ) from None

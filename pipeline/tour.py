@@ -113,9 +113,9 @@ def zind_pose(record: dict, scale_m: float, path: Path, pano_id: str) -> tuple[n
             np.asarray(transform["translation"], dtype=np.float64).reshape(2), where, "translation"
         )
         unit_m = number(transform["scale"], where, "scale") * scale_m
-    except (KeyError, TypeError, ValueError) as error:
-        if isinstance(error, InputError):
-            raise
+    except InputError:
+        raise
+    except (KeyError, TypeError, ValueError):
         raise TourError(
             f"{where}: missing or malformed (rotation, translation [x, y] and scale)"
         ) from None
@@ -156,10 +156,9 @@ def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth
     return GroundTruth(wTi, complete, room_of, heights, float(scale_m or 1.0), path)
 
 
-def check_zind_document(document: object, name: str) -> int:
+def check_zind_document(document: object, name: str) -> None:
     """Every pano record of a zind_data.json reads as the ``layout`` stage reads it (its
-    ``layout_raw`` and its pose, where it has them); returns how many panos it holds.
-    ``name`` names the file in messages."""
+    ``layout_raw`` and its pose, where it has them); ``name`` names the file in messages."""
     path = Path(name)
     records = zind_panos(document, path)
     scales = document.get("scale_meters_per_coordinate") or {}  # type: ignore[union-attr]
@@ -171,7 +170,6 @@ def check_zind_document(document: object, name: str) -> int:
             room_layout_from_zind(record, pano_id, "layout_raw", 1.0, path)
         if "floor_plan_transformation" in record and scales.get(floor) is not None:
             zind_pose(record, number(scales[floor], f"{name}: {floor}", "scale"), path, pano_id)
-    return len(records)
 
 
 def check_horizon_net_document(document: object, name: str) -> None:

@@ -106,6 +106,12 @@ def panorama_header(data: bytes, name: str) -> ImageInfo:
 def check_panorama(data: bytes, name: str) -> ImageInfo:
     """:func:`panorama_header`, then the whole file: complete and decodable."""
     info = panorama_header(data, name)
+    check_complete(data, name, info)
+    return info
+
+
+def check_complete(data: bytes, name: str, info: ImageInfo) -> None:
+    """The whole file of a panorama whose header was read: complete and decodable."""
     # libjpeg decodes a truncated JPEG with a grey bottom and only a warning: look for its
     # end-of-image marker first.
     truncated = info.kind == "jpeg" and not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9"
@@ -117,7 +123,6 @@ def check_panorama(data: bytes, name: str) -> ImageInfo:
             f"{name}: the {info.kind.upper()} data is damaged or truncated; export it again",
             "undecodable_image",
         )
-    return info
 
 
 def finite(values: np.ndarray, where: str, what: str) -> np.ndarray:
