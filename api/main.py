@@ -6,9 +6,11 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
+from fastapi.staticfiles import StaticFiles
 
 from api import errors
 from api.auth import KeyStore
@@ -18,6 +20,7 @@ from api.retention import remove_expired
 from api.routes import jobs, results, system
 
 log = logging.getLogger("panoplan.api")
+WORKBENCH_DIR = Path(__file__).parent / "workbench"
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -57,6 +60,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(system.router)
     app.include_router(jobs.router)
     app.include_router(results.router)
+    # the annotators' workbench: static files, nothing to build
+    app.mount("/ui", StaticFiles(directory=WORKBENCH_DIR, html=True), name="ui")
     return app
 
 

@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field, HttpUrl
 
 from api.core.config import Settings
 from api.db import Job
-from pipeline.export import OUTPUT_FILES
+from pipeline.export import OUTPUT_FILES, WGS84_FILE
 from worker.flow import STAGES, job_paths
 
 
@@ -49,6 +49,8 @@ def job_links(job: Job) -> dict[str, str]:
     if job.state == "succeeded" and job.files_removed_at is None:
         for name in OUTPUT_FILES:
             links[name] = f"{base}/{name}"
+        if (job.options or {}).get("georef"):
+            links[WGS84_FILE] = f"{base}/{WGS84_FILE}"
         links["alignments"] = f"{base}/alignments"
     return links
 
@@ -89,6 +91,7 @@ def job_view(job: Job, settings: Settings) -> dict[str, Any]:
         "id": job.id,
         "state": job.state,
         "stage": job.stage,
+        "generation": job.generation,
         "progress": round(float(job.progress or 0.0), 4),
         "stages": stages,
         "error": error,

@@ -169,8 +169,11 @@ def hypothesis_preview(
     aTb: np.ndarray,
     wdo_a: WDO | None = None,
     wdo_b: WDO | None = None,
+    names: tuple[str, str] = ("pano a", "pano b"),
+    caption: str = "",
 ) -> np.ndarray:
-    """BGR picture of one hypothesis for annotators: floor | ceiling, both panos blended.
+    """BGR picture of one hypothesis for annotators: floor | ceiling, both panos blended,
+    above a legend that names the panos and carries ``caption`` (the type and score).
 
     Pano b's views are warped into pano a's frame by aTb; where only one pano sees the
     floor its own texture shows, where both do they are averaged, so a right alignment
@@ -226,4 +229,23 @@ def hypothesis_preview(
             panel, view, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA
         )
         panels.append(panel)
-    return np.concatenate(panels, axis=1)
+    picture = np.concatenate(panels, axis=1)
+    return np.concatenate([picture, _preview_legend(picture.shape[1], names, caption)], axis=0)
+
+
+PREVIEW_COLOURS = ((0, 200, 0), (200, 0, 200))  # BGR: pano a green, pano b magenta
+
+
+def _preview_legend(width: int, names: tuple[str, str], caption: str) -> np.ndarray:
+    """The strip under a preview: which colour is which pano, what to look for."""
+    strip = np.full((62, width, 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    x = 10
+    for name, colour in zip(names, PREVIEW_COLOURS, strict=True):
+        cv2.circle(strip, (x + 6, 18), 6, colour, -1, cv2.LINE_AA)
+        cv2.putText(strip, name, (x + 18, 24), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 30 + cv2.getTextSize(name, font, 0.55, 1)[0][0]
+    cv2.putText(strip, caption, (x + 10, 24), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    hint = "dot: camera, line: matched object; sharp = right, doubled = wrong"
+    cv2.putText(strip, hint, (10, 50), font, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
+    return strip

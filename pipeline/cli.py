@@ -49,6 +49,16 @@ class StageProgress:
             self.bar = None
 
 
+def _georef(text: str | None) -> dict | None:
+    """``LAT,LON[,HEADING]`` -> the ``georef`` option (pydantic checks the numbers)."""
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (2, 3):
+        raise ValueError("--georef: give LAT,LON or LAT,LON,HEADING_DEG")
+    return dict(zip(("latitude", "longitude", "heading_deg"), parts, strict=False))
+
+
 def _reconstruct(args: argparse.Namespace) -> int:
     from pipeline.run import reconstruct
 
@@ -61,8 +71,10 @@ def _reconstruct(args: argparse.Namespace) -> int:
             assembly=args.assembly,
             camera_height_m=args.camera_height_m,
             zind_layout=args.zind_layout,
+            area_units=args.area_units,
+            georef=_georef(args.georef),
         )
-    except ValidationError as error:
+    except (ValidationError, ValueError) as error:
         print(f"panoplan reconstruct: invalid option: {error}", file=sys.stderr)
         return 2
     progress = StageProgress(enabled=not args.quiet)
@@ -151,6 +163,15 @@ def build_parser() -> argparse.ArgumentParser:
         help=fields["assembly"].description,
     )
     rec.add_argument("--camera-height-m", type=float, help=fields["camera_height_m"].description)
+    rec.add_argument(
+        "--area-units", choices=["m2", "ft2"], default="m2", help=fields["area_units"].description
+    )
+    rec.add_argument(
+        "--georef",
+        metavar="LAT,LON[,HEADING_DEG]",
+        help="geo-reference of the floor's origin (heading: compass bearing of its +y axis); "
+        "also writes floorplan.wgs84.geojson",
+    )
     rec.add_argument("--resume", action="store_true", help="continue at the first unfinished stage")
     rec.add_argument(
         "--decisions",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from xml.etree import ElementTree
 
 import cv2
 import numpy as np
@@ -162,7 +163,7 @@ def validate_model_layouts(out_dir: Path, pano_ids: list[str] | None = None) -> 
 
 
 def validate_outputs(out_dir: Path, pano_ids: list[str] | None = None) -> None:
-    """Raise :class:`ContractError` unless OUT_DIR holds all four outputs, each valid."""
+    """Raise :class:`ContractError` unless OUT_DIR holds every output file, each valid."""
     out_dir = Path(out_dir)
     for name in OUTPUT_FILES:
         _require((out_dir / name).is_file(), f"{out_dir / name}: missing")
@@ -172,5 +173,26 @@ def validate_outputs(out_dir: Path, pano_ids: list[str] | None = None) -> None:
     validate_report(report)
     if report.get("layouts") == "model":
         validate_model_layouts(out_dir, pano_ids)
-    image = cv2.imdecode(np.fromfile(out_dir / "floorplan.png", np.uint8), cv2.IMREAD_COLOR)
-    _require(image is not None and image.size > 0, "floorplan.png: not a readable PNG")
+    for name in ("floorplan.png", "floorplan_debug.png"):
+        image = cv2.imdecode(np.fromfile(out_dir / name, np.uint8), cv2.IMREAD_COLOR)
+        _require(image is not None and image.size > 0, f"{name}: not a readable PNG")
+    validate_drawings(out_dir)
+
+
+def validate_drawings(out_dir: Path) -> None:
+    """floorplan.svg parses as an SVG document, floorplan.pdf is a complete PDF and
+    floorplan.dxf reads back with ezdxf with its rooms on the ROOMS layer."""
+    import ezdxf
+
+    try:
+        root = ElementTree.parse(out_dir / "floorplan.svg").getroot()
+    except ElementTree.ParseError as error:
+        raise ContractError(f"floorplan.svg: not XML ({error})") from None
+    _require(root.tag == "{http://www.w3.org/2000/svg}svg", "floorplan.svg: root is not <svg>")
+    pdf = (out_dir / "floorplan.pdf").read_bytes()
+    _require(pdf.startswith(b"%PDF-") and b"%%EOF" in pdf[-64:], "floorplan.pdf: not a whole PDF")
+    try:
+        doc = ezdxf.readfile(out_dir / "floorplan.dxf")
+    except (OSError, ezdxf.DXFError) as error:
+        raise ContractError(f"floorplan.dxf: not readable ({error})") from None
+    _require("ROOMS" in doc.layers, "floorplan.dxf: no ROOMS layer")

@@ -90,6 +90,8 @@ class Tour:
     warnings: list[str] = field(default_factory=list)
     #: pano_id -> the layout model's HorizonNet-format document (layouts "model" only)
     predicted_layouts: dict[str, dict] = field(default_factory=dict)
+    #: pano_id -> the tour's own room label (ZInD's ``label``), where it has one
+    room_labels: dict[str, str] = field(default_factory=dict)
 
     @property
     def pano_ids(self) -> list[str]:

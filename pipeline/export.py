@@ -1,6 +1,8 @@
 """Stage "export": the output files of ``docs/outputs.md``, each written atomically.
 
-``floorplan.geojson``, ``floorplan.png``, ``alignments.json`` and ``report.json``.
+Every component is first turned so its dominant walls run along the axes
+(:func:`pipeline.drawing.axis_align`); ``floorplan.geojson`` and every drawing share that
+frame. The drawings themselves are :mod:`pipeline.drawing`'s.
 """
 
 from __future__ import annotations
@@ -14,21 +16,32 @@ import shapely
 from shapely.geometry import mapping
 from shapely.geometry.base import BaseGeometry
 
-from pipeline import __version__
+from pipeline import __version__, drawing
 from pipeline import conventions as cv
 from pipeline.assemble import AssembleSettings, AssemblyResult
 from pipeline.data import Tour, TourError
 from pipeline.files import atomic_write_bytes, atomic_write_json
 from pipeline.hypotheses import Hypotheses
 from pipeline.layout_model import LAYOUTS_DIR, document_bytes
-from pipeline.options import ReconstructOptions
+from pipeline.options import GeoReference, ReconstructOptions
 from pipeline.posegraph import ACCEPT, REJECT, PoseGraphResult, connected_components
 from pipeline.quality import assess
 from pipeline.stitch import Floorplan
 from pipeline.verify import ScoredHypotheses
 
-#: What a finished reconstruction returns (docs/outputs.md).
-OUTPUT_FILES = ("floorplan.geojson", "floorplan.png", "alignments.json", "report.json")
+#: What a finished reconstruction returns (docs/outputs.md); ``floorplan.wgs84.geojson``
+#: too when the job is geo-referenced.
+OUTPUT_FILES = (
+    "floorplan.geojson",
+    "floorplan.png",
+    "floorplan.svg",
+    "floorplan.pdf",
+    "floorplan.dxf",
+    "floorplan_debug.png",
+    "alignments.json",
+    "report.json",
+)
+WGS84_FILE = "floorplan.wgs84.geojson"
 WDO_MERGE_DISTANCE_M = 0.3
 # BGR colours of the drawing.
 WDO_COLOURS = {"door": (40, 110, 230), "window": (230, 160, 30), "opening": (60, 180, 60)}
@@ -46,11 +59,13 @@ def _round(values, digits: int = 4) -> list:
     return [round(float(v), digits) for v in values]
 
 
-def _geometry(geometry: BaseGeometry) -> dict | None:
+def _geometry(geometry: BaseGeometry, precision: float = 1e-4) -> dict | None:
     """GeoJSON geometry; polygons follow RFC 7946's right-hand rule (exteriors counter-clockwise)."""
     if geometry is None or geometry.is_empty:
         return None
-    geometry = shapely.orient_polygons(shapely.set_precision(geometry, 1e-4), exterior_cw=False)
+    geometry = shapely.orient_polygons(
+        shapely.set_precision(geometry, precision), exterior_cw=False
+    )
     return json.loads(json.dumps(mapping(geometry), default=float))
 
 
@@ -92,7 +107,16 @@ def placed_wdos(tour: Tour, poses: PoseGraphResult) -> list[dict]:
     return kept
 
 
-def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) -> dict:
+def floorplan_geojson(
+    tour: Tour,
+    poses: PoseGraphResult,
+    floorplan: Floorplan,
+    wdos: list[dict] | None = None,
+    names: dict[int, str] | None = None,
+) -> dict:
+    """The floorplan as GeoJSON in local meters (docs/outputs.md)."""
+    wdos = placed_wdos(tour, poses) if wdos is None else wdos
+    names = drawing.room_names(floorplan, tour.room_labels) if names is None else names
     features = []
     for pano_id in tour.pano_ids:
         component = poses.component_of.get(pano_id)
@@ -120,6 +144,7 @@ def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) 
                 "properties": {
                     "kind": "room",
                     "room": room.room,
+                    "name": names[room.room],
                     "component": room.component,
                     "panos": room.panos,
                     "area_m2": round(room.area_m2, 3),
@@ -138,7 +163,7 @@ def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) 
                 },
             }
         )
-    for wdo in placed_wdos(tour, poses):
+    for wdo in wdos:
         features.append(
             {
                 "type": "Feature",
@@ -155,6 +180,8 @@ def floorplan_geojson(tour: Tour, poses: PoseGraphResult, floorplan: Floorplan) 
         "type": "FeatureCollection",
         "properties": {
             "units": "meters",
+            "crs": "local: meters in each component's own frame, turned so its dominant walls "
+            "run along x and y; not longitude / latitude (see floorplan.wgs84.geojson)",
             "software": "panoplan",
             "version": __version__,
             "components": [
@@ -338,12 +365,18 @@ def _rings(geometry: BaseGeometry) -> list[np.ndarray]:
     return rings
 
 
-def draw_floorplan(
-    tour: Tour, poses: PoseGraphResult, floorplan: Floorplan, max_width_px: int = 3200
+def draw_debug(
+    tour: Tour,
+    poses: PoseGraphResult,
+    floorplan: Floorplan,
+    wdos: list[dict],
+    max_width_px: int = 3200,
 ) -> np.ndarray:
-    """Top-down BGR drawing of every component, side by side, with a scale bar and a legend."""
-    wdos = placed_wdos(tour, poses)
+    """``floorplan_debug.png``: every component side by side with its panos, their headings
+    and the pose graph's edges over the rooms, a scale bar and a legend (BGR)."""
     components = range(len(poses.components))
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    titles = [f"component {c} ({len(poses.components[c])} panos)" for c in components]
     bounds = []
     for c in components:
         geometries = [r.shape for r in floorplan.rooms if r.component == c]
@@ -354,10 +387,14 @@ def draw_floorplan(
     gap_m = 1.0
     total_width_m = sum(widths) + gap_m * (len(widths) - 1)
     scale = float(np.clip(max_width_px / max(total_width_m, 1e-3), 20.0, 80.0))  # px per meter
+    # a component's slot is at least as wide as its title
+    widths = [max(w, (cv2.getTextSize(t, font, 0.55, 1)[0][0] + 8) / scale)
+              for w, t in zip(widths, titles, strict=True)]  # fmt: skip
+    total_width_m = sum(widths) + gap_m * (len(widths) - 1)
     margin_top, margin_bottom = 40, 90
     width_px = int(total_width_m * scale) + 40
     height_px = int(max(heights) * scale) + margin_top + margin_bottom
-    width_px = max(width_px, 520)
+    width_px = max(width_px, 720)
     image = np.full((height_px, width_px, 3), 255, np.uint8)
     offset_x_m = 0.0
     font = cv2.FONT_HERSHEY_SIMPLEX
@@ -409,7 +446,7 @@ def draw_floorplan(
         label_at = (int(20 + offset_x_m * scale), 26)
         cv2.putText(
             image,
-            f"component {c} ({len(poses.components[c])} panos)",
+            titles[c],
             label_at,
             font,
             0.55,
@@ -536,6 +573,44 @@ def build_report(
     return report
 
 
+def _degrees_per_meter(latitude_deg: float) -> tuple[float, float]:
+    """Degrees of latitude and of longitude per meter at a latitude (WGS 84 ellipsoid series,
+    exact to centimetres over the size of a home)."""
+    phi = np.deg2rad(latitude_deg)
+    m_per_deg_lat = 111132.92 - 559.82 * np.cos(2 * phi) + 1.175 * np.cos(4 * phi)
+    m_per_deg_lon = 111412.84 * np.cos(phi) - 93.5 * np.cos(3 * phi)
+    return 1 / m_per_deg_lat, 1 / m_per_deg_lon
+
+
+def wgs84_geojson(geojson: dict, georef: GeoReference) -> dict:
+    """Component 0 of ``floorplan.geojson`` in longitude / latitude (RFC 7946): the other
+    components have frames of their own that the geo-reference does not place."""
+    heading = np.deg2rad(georef.heading_deg)
+    per_lat, per_lon = _degrees_per_meter(georef.latitude)
+
+    def to_wgs84(xy: np.ndarray) -> np.ndarray:
+        east = xy[:, 0] * np.cos(heading) + xy[:, 1] * np.sin(heading)
+        north = -xy[:, 0] * np.sin(heading) + xy[:, 1] * np.cos(heading)
+        return np.stack(
+            [georef.longitude + east * per_lon, georef.latitude + north * per_lat], axis=1
+        )
+
+    features = []
+    for feature in geojson["features"]:
+        geometry = feature["geometry"]
+        if geometry is None or feature["properties"].get("component") != 0:
+            continue
+        shape = shapely.transform(shapely.geometry.shape(geometry), to_wgs84)
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": _geometry(shape, precision=1e-9),
+                "properties": feature["properties"],
+            }
+        )
+    return {"type": "FeatureCollection", "features": features}
+
+
 def write_outputs(
     out_dir: Path,
     tour: Tour,
@@ -547,15 +622,30 @@ def write_outputs(
     options: ReconstructOptions,
     assembly: AssemblyResult | None = None,
 ) -> dict:
-    """Write the four output files; returns the report."""
+    """Write the output files (``OUTPUT_FILES``); returns the report."""
     out_dir = Path(out_dir)
+    poses, floorplan = drawing.axis_align(poses, floorplan)
     report = build_report(tour, hypotheses, scored, poses, floorplan, timings, options, assembly)
-    atomic_write_json(out_dir / "floorplan.geojson", floorplan_geojson(tour, poses, floorplan))
+    wdos = placed_wdos(tour, poses)
+    names = drawing.room_names(floorplan, tour.room_labels)
+    geojson = floorplan_geojson(tour, poses, floorplan, wdos, names)
+    atomic_write_json(out_dir / "floorplan.geojson", geojson)
+    if options.georef is not None:
+        atomic_write_json(out_dir / WGS84_FILE, wgs84_geojson(geojson, options.georef))
     atomic_write_json(out_dir / "alignments.json", alignments_json(hypotheses, scored, poses))
-    ok, png = cv2.imencode(".png", draw_floorplan(tour, poses, floorplan))
+    openings = drawing.openings_from(wdos, poses)
+    sheet = drawing.plan_sheet(poses, floorplan, openings, names, options.area_units)
+    atomic_write_bytes(out_dir / "floorplan.png", drawing.render_png(sheet))
+    atomic_write_bytes(out_dir / "floorplan.svg", drawing.render_svg(sheet))
+    atomic_write_bytes(out_dir / "floorplan.pdf", drawing.render_pdf(sheet))
+    atomic_write_bytes(
+        out_dir / "floorplan.dxf",
+        drawing.floorplan_dxf(poses, floorplan, openings, names, options.area_units),
+    )
+    ok, png = cv2.imencode(".png", draw_debug(tour, poses, floorplan, wdos))
     if not ok:
-        raise RuntimeError("PNG encoding of the floorplan failed")
-    atomic_write_bytes(out_dir / "floorplan.png", png.tobytes())
+        raise RuntimeError("PNG encoding of the debug drawing failed")
+    atomic_write_bytes(out_dir / "floorplan_debug.png", png.tobytes())
     for pano_id, document in tour.predicted_layouts.items():
         atomic_write_bytes(out_dir / LAYOUTS_DIR / f"{pano_id}.json", document_bytes(document))
     atomic_write_json(out_dir / "report.json", report)

@@ -7,6 +7,24 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class GeoReference(BaseModel):
+    """Where the floor lies on Earth: the WGS 84 position of its origin and the compass
+    bearing of its +y axis (component 0's frame of floorplan.geojson)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    latitude: float = Field(
+        ge=-89.0, le=89.0, description="Latitude of the floor's origin, degrees."
+    )
+    longitude: float = Field(ge=-180.0, le=180.0, description="Longitude of the origin, degrees.")
+    heading_deg: float = Field(
+        0.0,
+        ge=-360.0,
+        le=360.0,
+        description="Compass bearing of the floor's +y axis: degrees clockwise from true north.",
+    )
+
+
 class ReconstructOptions(BaseModel):
     """Every key mirrors a ``panoplan reconstruct`` flag (``--camera-height-m`` -> ``camera_height_m``)."""
 
@@ -48,3 +66,11 @@ class ReconstructOptions(BaseModel):
         "Default: the tour's zind_data.json calibration, else 1.45 m.",
     )
     seed: int = Field(0, ge=0, description="Seed of every random choice (RANSAC, sampling).")
+    area_units: Literal["m2", "ft2"] = Field(
+        "m2", description="Units of the drawing's areas and dimensions: m2 (meters) or ft2 (feet)."
+    )
+    georef: GeoReference | None = Field(
+        None,
+        description="Optional geo-reference of the floor; with it floorplan.wgs84.geojson is "
+        "written too (RFC 7946, longitude / latitude).",
+    )

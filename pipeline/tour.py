@@ -97,6 +97,17 @@ def zind_panos(data: object, path: Path) -> list[tuple[str, str, dict]]:
     return out
 
 
+def zind_room_labels(data: object, path: Path, pano_ids: set[str]) -> dict[str, str]:
+    """pano_id -> the room label ZInD gives its pano ("kitchen", "bedroom", ...)."""
+    labels = {}
+    for _, _, record in zind_panos(data, path):
+        pano_id = Path(str(record["image_path"])).stem
+        label = record.get("label")
+        if pano_id in pano_ids and isinstance(label, str) and label.strip():
+            labels[pano_id] = label.strip()[:60]
+    return labels
+
+
 def _items(value: object, path: Path, where: str) -> list[tuple[str, object]]:
     if not isinstance(value, dict):
         raise TourError(f"{path}: {where} must be an object, got {type(value).__name__}")
@@ -305,4 +316,5 @@ def load_tour(
         ground_truth=ground_truth,
         warnings=warnings,
         predicted_layouts=predicted,
+        room_labels={} if zind is None else zind_room_labels(zind, zind_path, pano_ids),
     )

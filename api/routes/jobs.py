@@ -38,7 +38,7 @@ from api.db import (
 from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
 from api.errors import ApiError, not_found, validation_details, validation_message
 from api.schemas import IncrementalCreate, RestartBody, job_view
-from pipeline.export import OUTPUT_FILES
+from pipeline.export import OUTPUT_FILES, WGS84_FILE
 from pipeline.files import atomic_write_bytes
 from worker import flow
 
@@ -773,7 +773,7 @@ def restart_job(
     from_scratch = body.from_scratch or (job.state == "succeeded" and not body.apply_decisions)
     if from_scratch:
         workspace.clear()
-        for name in OUTPUT_FILES:
+        for name in (*OUTPUT_FILES, WGS84_FILE):
             (paths.out / name).unlink(missing_ok=True)
     session.query(VerifyChunk).filter(VerifyChunk.job_id == job.id).delete()
     # Resume: keep the timings of the stages whose output is still on disk.

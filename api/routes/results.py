@@ -1,4 +1,4 @@
-"""Results of a finished job: the four files, paginated alignments, alignment previews."""
+"""Results of a finished job: its output files, paginated alignments, alignment previews."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from api.db import Job
 from api.deps import JobDep, SettingsDep
 from api.errors import ApiError
 from pipeline.bev import hypothesis_preview
-from pipeline.export import review_order
+from pipeline.export import WGS84_FILE, review_order
 from pipeline.files import atomic_write_json
 from pipeline.layout_model import LAYOUTS_DIR
 from worker import flow
@@ -30,6 +30,11 @@ router = APIRouter(prefix="/v1/jobs", tags=["results"])
 MEDIA_TYPES = {
     "floorplan.geojson": "application/geo+json",
     "floorplan.png": "image/png",
+    "floorplan.svg": "image/svg+xml",
+    "floorplan.pdf": "application/pdf",
+    "floorplan.dxf": "image/vnd.dxf",
+    "floorplan_debug.png": "image/png",
+    WGS84_FILE: "application/geo+json",
     "report.json": "application/json",
     "alignments.json": "application/json",
 }
@@ -113,6 +118,36 @@ def load_alignments(path: Path) -> list[dict]:
         _cache.clear()
     _cache[str(path)] = (mtime, items)
     return items
+
+
+THUMBNAIL_WIDTH = 320
+
+
+@router.get(
+    "/{job_id}/thumbnails/{pano_id}.jpg",
+    summary="A small JPEG of one of the job's panoramas (320 x 160), for review tools",
+    response_class=Response,
+)
+def pano_thumbnail(pano_id: str, job: JobDep, settings: SettingsDep) -> Response:
+    folder = flow.job_paths(settings, job.id).tour / "panos"
+    found = [
+        path
+        for path in (folder / f"{pano_id}{suffix}" for suffix in (".jpg", ".jpeg", ".png"))
+        if Path(pano_id).name == pano_id and path.is_file()
+    ]
+    if not found:
+        raise ApiError(404, "not_found", f"{pano_id}: no such pano in this job")
+    # a reduced decode: an eighth of the pixels' memory, enough for a thumbnail
+    image = cv2.imread(str(found[0]), cv2.IMREAD_REDUCED_COLOR_4)
+    if image is None:
+        raise ApiError(409, "undecodable_image", f"{found[0].name}: cannot be decoded")
+    size = (THUMBNAIL_WIDTH, THUMBNAIL_WIDTH // 2)
+    ok, jpeg = cv2.imencode(".jpg", cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+    if not ok:
+        raise ApiError(500, "internal_error", "the thumbnail could not be encoded")
+    return Response(
+        jpeg.tobytes(), media_type="image/jpeg", headers={"Cache-Control": "private, max-age=3600"}
+    )
 
 
 @router.get("/{job_id}/alignments", summary="Alignment hypotheses, filtered and paginated")
@@ -211,7 +246,8 @@ def _render_preview(job: Job, settings: Settings, match: dict) -> np.ndarray:
     wdos_a, wdos_b = layouts[a].wdos, layouts[b].wdos
     wdo_a = wdos_a[match["wdo_a"]] if 0 <= match["wdo_a"] < len(wdos_a) else None
     wdo_b = wdos_b[match["wdo_b"]] if 0 <= match["wdo_b"] < len(wdos_b) else None
-    return hypothesis_preview(bevs[a], bevs[b], aTb, wdo_a, wdo_b)
+    caption = f"{match.get('wdo_type', '')}, score {float(match.get('score', 0.0)):.3f}"
+    return hypothesis_preview(bevs[a], bevs[b], aTb, wdo_a, wdo_b, (a, b), caption)
 
 
 def _hypothesis_index(aid: str) -> int | None:

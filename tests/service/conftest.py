@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from api.serve import worker_command
+from pipeline.export import OUTPUT_FILES
 
 ROOT = Path(__file__).resolve().parents[2]
 KEY_A = "alice-key-0123456789abcdef"
@@ -527,10 +528,10 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
 
         folder = private_dir("download")
         try:
-            (folder / "floorplan.geojson").write_bytes(geo.content)
-            (folder / "floorplan.png").write_bytes(png.content)
-            (folder / "alignments.json").write_text(json.dumps(alignments))
-            (folder / "report.json").write_bytes(report.content)
+            for name in OUTPUT_FILES:  # every output file, as the job's links name them
+                answer = client.get(job["links"][name], headers=auth(key))
+                assert answer.status_code == 200, (name, answer.text)
+                (folder / name).write_bytes(answer.content)
             if report.json().get("layouts") == "model":  # the layout model's files too
                 listing = client.get(f"{base}/model_layouts", headers=auth(key)).json()
                 (folder / "layouts").mkdir()
