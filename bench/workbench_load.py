@@ -2,12 +2,13 @@
 floorplan and the first alignments show, in Debian's Chromium (Playwright), against the
 embedded default (`panoplan serve`) on loopback. Also saves a screenshot of each view.
 
-    python bench/workbench_load.py [--tour ../shared/benchmark/zind_sample/000]
+    python bench/workbench_load.py [--tour ../shared/benchmark/zind_sample/000 | --synthetic SEED]
         [--loads 5] [--out bench/out/workbench] [--screenshots docs]
 
 The tour (panos + zind_data.json) is uploaded once with GT layouts and the default
 verifier; each load is a fresh page (no cache) from navigation to the floorplan SVG, the
-first alignment row and its BEV preview on screen.
+first alignment row on screen, and to its BEV preview (the first preview after the worker
+ran reads the job's BEV views from disk).
 """
 
 from __future__ import annotations
@@ -40,12 +41,25 @@ def main() -> int:
     )
     parser.add_argument("--loads", type=int, default=5)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "workbench")
+    parser.add_argument(
+        "--synthetic",
+        type=int,
+        metavar="SEED",
+        help="instead of --tour, a ZInD-sized synthetic floor (panoplan synth --zind-like)",
+    )
     parser.add_argument("--screenshots", type=Path, help="also save workbench_*.png here")
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as scratch:
+        if args.synthetic is not None:
+            args.tour = Path(scratch) / "tour"
+            subprocess.run(
+                [sys.executable, "-m", "pipeline.cli", "synth", "--seed", str(args.synthetic),
+                 "--zind-like", "--layout-noise", "0", "--out", str(args.tour)],
+                cwd=ROOT, check=True, capture_output=True,
+            )  # fmt: skip
         port = free_port()
         env = {
             **os.environ,
@@ -86,7 +100,7 @@ def main() -> int:
                 total = client.get(f"/v1/jobs/{job_id}/alignments", params={"limit": 1}).json()[
                     "total"
                 ]
-            seconds = []
+            seconds, shown = [], []
             with sync_playwright() as playwright:
                 browser = playwright.chromium.launch(
                     executable_path=CHROMIUM, args=["--no-sandbox"]
@@ -98,6 +112,7 @@ def main() -> int:
                     page.goto(f"{base}/ui/#/jobs/{job_id}")
                     page.locator("#plan svg").wait_for()
                     page.locator("#alignments li").first.wait_for()
+                    shown.append(time.perf_counter() - start)
                     page.wait_for_function("document.getElementById('preview').naturalWidth > 0")
                     seconds.append(time.perf_counter() - start)
                     if load == 0 and args.screenshots:
@@ -117,6 +132,8 @@ def main() -> int:
     result = {
         "alignments": total,
         "loads": len(seconds),
+        "plan_and_list_s_median": round(statistics.median(shown), 3),
+        "plan_and_list_s_max": round(max(shown), 3),
         "first_page_s_median": round(statistics.median(seconds), 3),
         "first_page_s_max": round(max(seconds), 3),
         "first_page_s": [round(s, 3) for s in seconds],
@@ -124,7 +141,8 @@ def main() -> int:
     print(json.dumps(result, indent=1))
     (args.out / "workbench_load.json").write_text(json.dumps(result, indent=1) + "\n")
     verdict = "MET" if result["first_page_s_max"] <= 1.0 else "MISSED"
-    print(f"target: first page <= 1 s for {total} alignments: {verdict}")
+    print(f"target: first page (plan, list and first preview) <= 1 s for {total} alignments, "
+          f"every load: {verdict}")  # fmt: skip
     return 0
 
 

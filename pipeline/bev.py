@@ -17,14 +17,19 @@ A hypothesis's aligned pair is then a warp of pano b's BEV into pano a's frame
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.data import WDO, RoomLayout, Tour
+from pipeline.data import WDO, RoomLayout, Tour, TourError
 from pipeline.tour import read_image
 
 EXTENT_M = 10.0
@@ -249,3 +254,80 @@ def _preview_legend(width: int, names: tuple[str, str], caption: str) -> np.ndar
     hint = "dot: camera, line: matched object; sharp = right, doubled = wrong"
     cv2.putText(strip, hint, (10, 50), font, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
     return strip
+
+
+# ------------------------------------------------------------------ on disk
+
+#: The BEV stage's file: a zip of ``<pano_id>/<plane>.npy`` arrays (NumPy's npz layout,
+#: deflated at level 1) with ``meta.json`` naming the format, its version and each pano's
+#: grid, so a reader loads only the panos it needs (a preview reads two of them).
+BEV_FORMAT = "panoplan-bev"
+BEV_FORMAT_VERSION = 1
+BEV_PLANES = ("floor", "floor_mask", "ceiling", "ceiling_mask")
+
+
+def save_bevs(path: Path, bevs: dict[str, PanoBEV]) -> None:
+    """Write every pano's BEV to one archive, atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": BEV_FORMAT,
+        "version": BEV_FORMAT_VERSION,
+        "panos": {
+            p: {"resolution_m": b.resolution_m, "extent_m": b.extent_m} for p, b in bevs.items()
+        },
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            with zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+                archive.writestr("meta.json", json.dumps(meta))
+                for pano_id, view in bevs.items():
+                    for plane in BEV_PLANES:
+                        with archive.open(f"{pano_id}/{plane}.npy", "w", force_zip64=True) as out:
+                            np.lib.format.write_array(
+                                out, np.ascontiguousarray(getattr(view, plane))
+                            )
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class BevArchive(Mapping[str, PanoBEV]):
+    """The BEV stage's file as a read-only mapping pano_id -> :class:`PanoBEV`, each pano
+    read on first use and kept."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        try:
+            with zipfile.ZipFile(self.path) as archive:
+                meta = json.loads(archive.read("meta.json"))
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+            raise TourError(f"{self.path}: not a BEV archive ({error})") from None
+        if meta.get("format") != BEV_FORMAT or meta.get("version") != BEV_FORMAT_VERSION:
+            raise TourError(
+                f"{self.path}: a stage result of another panoplan version; run again without "
+                "--resume (or restart the job from scratch)"
+            )
+        self._grids: dict[str, dict] = meta["panos"]
+        self._loaded: dict[str, PanoBEV] = {}
+
+    def __getitem__(self, pano_id: str) -> PanoBEV:
+        if pano_id not in self._loaded:
+            grid = self._grids[pano_id]  # KeyError for an unknown pano, as a mapping should
+            with zipfile.ZipFile(self.path) as archive:
+                planes = {}
+                for plane in BEV_PLANES:
+                    with archive.open(f"{pano_id}/{plane}.npy") as member:
+                        planes[plane] = np.lib.format.read_array(member)
+            self._loaded[pano_id] = PanoBEV(**planes, **grid)
+        return self._loaded[pano_id]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._grids)
+
+    def __len__(self) -> int:
+        return len(self._grids)

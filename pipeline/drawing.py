@@ -110,11 +110,23 @@ def _rotate(geometry: BaseGeometry, angle: float) -> BaseGeometry:
     return shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
 
 
+def _landscape_turn(shapes: list[BaseGeometry]) -> float:
+    """:func:`axis_rotation`, a quarter turn more where that makes the floor wider than tall
+    (as plans are drawn, and as screens and pages are)."""
+    turn = axis_rotation(shapes)
+    if shapes:
+        x0, y0, x1, y1 = shapely.union_all([_rotate(s, turn) for s in shapes]).bounds
+        if y1 - y0 > 1.05 * (x1 - x0):
+            turn += np.pi / 2
+    return turn
+
+
 def axis_align(poses: PoseGraphResult, floorplan: Floorplan) -> tuple[PoseGraphResult, Floorplan]:
     """Poses and floorplan with every component turned about its origin so its dominant
-    walls run along x and y. Relative poses, areas and topology are unchanged."""
+    walls run along x and y, wider than tall. Relative poses, areas and topology are
+    unchanged."""
     turn = {
-        component: axis_rotation([r.shape for r in floorplan.rooms if r.component == component])
+        component: _landscape_turn([r.shape for r in floorplan.rooms if r.component == component])
         for component in range(len(poses.components))
     }
     wTi = {
@@ -413,9 +425,10 @@ def plan_sheet(
         if extent.is_empty:
             continue
         area = sum(r.area_m2 for r in rooms)
-        title = f"{len(rooms)} room{'s' * (len(rooms) != 1)} · {format_area(area, units)}"
+        title = ""  # one part: the sheet's heading says it all
         if len(poses.components) > 1:
-            title = f"Part {component + 1} · {title}"
+            rooms_text = f"{len(rooms)} room{'s' * (len(rooms) != 1)}"
+            title = f"Part {component + 1} · {rooms_text} · {format_area(area, units)}"
         x0, y0, x1, y1 = extent.bounds
         width = max((x1 - x0) * UNITS_PER_M, _measure(title, TITLE_SIZE, True))
         height = (y1 - y0) * UNITS_PER_M + TITLE_SIZE * 2
@@ -451,7 +464,8 @@ def plan_sheet(
                  top + TITLE_SIZE * 2 + (oy - points[:, 1]) * UNITS_PER_M], axis=1
             )  # fmt: skip
 
-        sheet.items.append(Text(left, top + TITLE_SIZE, part.title, TITLE_SIZE, True, "start"))
+        if part.title:
+            sheet.items.append(Text(left, top + TITLE_SIZE, part.title, TITLE_SIZE, True, "start"))
         for shape in part.shapes.values():
             for rings in _rings(shape):
                 sheet.items.append(Shape([to_sheet(r) for r in rings], ROOM_FILL, ROOM_LINE, 0.8))

@@ -6,7 +6,8 @@ whether an annotator's decisions make it run again. The CLI runs :func:`reconstr
 Celery worker runs :func:`run_stage` one stage at a time (and :func:`verify_chunk` /
 :func:`join_verify` to fan the verification out). A stage's output is written atomically
 to ``OUT_DIR/.work/<stage>.pkl`` (compressed, behind a :data:`STATE_HEADER` naming its
-format's version), so an interrupted job resumes at the first unfinished stage. Big arrays
+format's version; the BEV views to ``bev.npz``, read per pano), so an interrupted job
+resumes at the first unfinished stage. Big arrays
 stay on disk, never in a broker message.
 """
 
@@ -40,6 +41,11 @@ def _no_progress(stage: str, fraction: float) -> None:
 #: compressed (zlib level 1: the BEV planes shrink about 2.7x for a second of CPU on a
 #: 32-pano tour), and one written by another version is refused, not misread.
 STATE_HEADER = b"panoplan-stage-result 1\n"
+#: Stage results kept in an archive of their own: (save, load). The BEV views, the bulk of
+#: a job's state, are an npz-layout zip that a reader opens per pano (bev.BevArchive).
+ARCHIVED: dict[str, tuple[Callable[[Path, Any], None], Callable[[Path], Any]]] = {
+    "bev": (bev.save_bevs, bev.BevArchive),
+}
 
 
 @dataclass(frozen=True)
@@ -53,17 +59,23 @@ class Workspace:
         return self.out_dir / ".work"
 
     def path(self, name: str) -> Path:
-        return self.work_dir / f"{name}.pkl"
+        suffix = ".npz" if name in ARCHIVED else ".pkl"
+        return self.work_dir / f"{name}{suffix}"
 
     def done(self, name: str) -> bool:
         return self.path(name).is_file()
 
     def save(self, name: str, value: Any) -> None:
+        if name in ARCHIVED:
+            ARCHIVED[name][0](self.path(name), value)
+            return
         data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
         atomic_write_bytes(self.path(name), STATE_HEADER + zlib.compress(data, 1))
 
     def load(self, name: str) -> Any:
         path = self.path(name)
+        if name in ARCHIVED:
+            return ARCHIVED[name][1](path)
         data = path.read_bytes()
         if not data.startswith(STATE_HEADER):
             raise TourError(
@@ -76,9 +88,10 @@ class Workspace:
         return next((stage for stage in STAGES if not self.done(stage)), None)
 
     def clear(self, keep: tuple[str, ...] = ()) -> None:
-        for path in self.work_dir.glob("*.pkl"):
-            if path.stem not in keep:
-                path.unlink()
+        for pattern in ("*.pkl", "*.npz"):
+            for path in self.work_dir.glob(pattern):
+                if path.stem not in keep:
+                    path.unlink()
 
 
 @dataclass(frozen=True)

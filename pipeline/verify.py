@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +30,7 @@ def score_hypotheses(
     verifier: Verifier,
     hypotheses: Hypotheses,
     tour: Tour,
-    bevs: dict[str, PanoBEV],
+    bevs: Mapping[str, PanoBEV],
     threshold: float | None = None,
     progress: Progress | None = None,
 ) -> ScoredHypotheses:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+import zipfile
 
 import cv2
 import numpy as np
@@ -308,13 +309,22 @@ def test_stage_results_of_another_version_are_refused(tour_dir, tmp_path, capsys
     assert _reconstruct(tour_dir, out) == 0
     workspace = Workspace(out)
     # compressed, with the format's header
-    assert workspace.path("bev").read_bytes().startswith(b"panoplan-stage-result 1\n")
+    assert workspace.path("verify").read_bytes().startswith(b"panoplan-stage-result 1\n")
     # a result written by another version (here: a bare pickle) is refused, not misread
     workspace.path("verify").write_bytes(pickle.dumps({"scores": []}))
     workspace.path("assemble").unlink()
     code = _reconstruct(tour_dir, out, "--resume")
     err = capsys.readouterr().err
     assert code == 2 and "verify.pkl: a stage result of another panoplan version" in err, err
+    # the BEV archive names its format's version too
+    bevs = workspace.load("bev")
+    assert set(bevs) == set(_pano_ids(tour_dir)) and bevs[next(iter(bevs))].floor.ndim == 3
+    with zipfile.ZipFile(workspace.path("bev"), "a") as archive:
+        archive.writestr("meta.json", json.dumps({"format": "panoplan-bev", "version": 0}))
+    workspace.path("verify").unlink()
+    code = _reconstruct(tour_dir, out, "--resume")
+    err = capsys.readouterr().err
+    assert code == 2 and "bev.npz: a stage result of another panoplan version" in err, err
 
 
 def _reconstruct(tour_dir, out, *extra) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import fcntl
 import json
+from collections.abc import Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -233,7 +234,7 @@ def _render_preview(job: Job, settings: Settings, match: dict) -> np.ndarray:
     tour = workspace.load("layout")
     bevs = workspace.load("bev")
     layouts = getattr(tour, "layouts", None)
-    if not isinstance(bevs, dict) or layouts is None:
+    if not isinstance(bevs, Mapping) or layouts is None:
         raise ApiError(409, "preview_unavailable", "this job's stage outputs hold no BEV views")
     a, b = match["pano_a"], match["pano_b"]
     hypotheses = workspace.load("hypotheses")

@@ -294,10 +294,12 @@ async function resolve() {
 
 function route() {
   say("");
-  if (!state.key) { say("Enter an API key to see its jobs."); }
   const match = location.hash.match(/^#\/jobs\/([^/]+)$/);
   const shown = match ? showJob(decodeURIComponent(match[1])) : showJobs();
-  shown.catch((error) => say(error.message, true));
+  shown.catch((error) => {
+    const needsKey = error.message.startsWith("unauthorized") || error.message.startsWith("401");
+    say(needsKey ? `Enter a valid API key (${error.message})` : error.message, true);
+  });
 }
 
 function onKey(event) {

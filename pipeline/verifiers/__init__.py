@@ -13,7 +13,7 @@ the edge threshold that goes with its scores), three implementations:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Protocol
 
@@ -37,7 +37,7 @@ class Verifier(Protocol):
         self,
         hypotheses: Hypotheses,
         tour: Tour,
-        bevs: dict[str, PanoBEV],
+        bevs: Mapping[str, PanoBEV],
         progress: Progress | None = None,
     ) -> np.ndarray: ...
 

@@ -24,7 +24,7 @@ synthetic tours (never on ZInD); they are constants here, so nothing is learned 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import cv2
@@ -435,7 +435,7 @@ def _overlap_features(
 def geometric_features(
     hypotheses: Hypotheses,
     tour: Tour,
-    bevs: dict[str, PanoBEV],
+    bevs: Mapping[str, PanoBEV],
     progress: Callable[[float], None] | None = None,
     door_view_colour: bool = False,
 ) -> np.ndarray:

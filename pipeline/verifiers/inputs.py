@@ -3,6 +3,8 @@ training: the aligned bird's-eye views of both panos and the geometric features.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import cv2
 import numpy as np
 
@@ -22,7 +24,7 @@ GEOMETRY_INPUTS = (*FEATURES, *DOOR_VIEW_COLOUR_FEATURES, "case_180", *cv.WDO_TY
 
 
 def geometry_inputs(
-    hypotheses: Hypotheses, tour: Tour, bevs: dict[str, PanoBEV], names: tuple[str, ...]
+    hypotheses: Hypotheses, tour: Tour, bevs: Mapping[str, PanoBEV], names: tuple[str, ...]
 ) -> np.ndarray:
     """(n, len(names)) float32: the named GEOMETRY_INPUTS, in the order given."""
     unknown = [name for name in names if name not in GEOMETRY_INPUTS]
@@ -56,7 +58,7 @@ def wdo_centres(hypotheses: Hypotheses, layouts: dict) -> np.ndarray:
 
 def verifier_inputs(
     hypotheses: Hypotheses,
-    bevs: dict[str, PanoBEV],
+    bevs: Mapping[str, PanoBEV],
     size: int,
     resolution_m: float,
     channels: list[str],
