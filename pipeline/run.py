@@ -287,8 +287,10 @@ def verify_chunk(
     options: ReconstructOptions,
     chunk: int,
     n_chunks: int,
+    progress: Callable[[float], None] | None = None,
 ) -> int:
-    """Score one slice of the hypotheses (for fanning out); returns how many were scored."""
+    """Score one slice of the hypotheses (for fanning out); returns how many were scored.
+    ``progress`` hears the fraction of this slice done."""
     tour = workspace.load("layout")
     all_hypotheses = workspace.load("hypotheses")
     bounds = np.linspace(0, len(all_hypotheses), n_chunks + 1).astype(int)
@@ -299,6 +301,7 @@ def verify_chunk(
         tour,
         workspace.load("bev"),
         threshold=options.threshold,
+        progress=progress,
     )
     workspace.save(f"verify.chunk-{chunk:04d}-of-{n_chunks:04d}", scored)
     return len(part)

@@ -237,7 +237,7 @@ def record_chunk(
         if job is None or job.generation != generation:
             return done, False  # a task left over from before a cancel or restart
         progress = dict(job.stage_progress or {})
-        progress["verify"] = round(done / n, 4)
+        progress["verify"] = max(round(done / n, 4), progress.get("verify", 0.0))
         job.stage_progress = progress
         job.progress = overall_progress(progress)
         if done < n:

@@ -19,11 +19,20 @@ from contextlib import contextmanager
 
 from celery import signals
 from celery.exceptions import SoftTimeLimitExceeded
-from sqlalchemy import update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import OperationalError as DBOperationalError
 
 from api.core.config import Settings, get_settings
-from api.db import ACTIVE_STATES, Job, StageRun, WorkerBeat, get_job, session_scope, utcnow
+from api.db import (
+    ACTIVE_STATES,
+    Job,
+    StageRun,
+    VerifyChunk,
+    WorkerBeat,
+    get_job,
+    session_scope,
+    utcnow,
+)
 from pipeline import run as pipeline
 from worker import flow
 from worker.celery_app import celery_app
@@ -154,6 +163,34 @@ class StepRun:
             job.progress = flow.overall_progress(values)
             job.touched_at = utcnow()
 
+    def chunk_progress(self, fraction: float, n_chunks: int) -> None:
+        """Progress inside one verification chunk: the stage is at least (chunks finished
+        + this one's fraction) / chunks. Chunks run side by side, so each writes that lower
+        bound and the stage's figure only ever rises."""
+        if self.cancelled.is_set():
+            raise JobCancelled()
+        now = time.monotonic()
+        if now - self._last_progress < self.settings.progress_interval_s:
+            return
+        self._last_progress = now
+        with session_scope(self.url) as session:
+            finished = session.execute(
+                select(func.count())
+                .select_from(VerifyChunk)
+                .where(VerifyChunk.job_id == self.job_id, VerifyChunk.generation == self.generation)
+            ).scalar_one()
+            job = get_job(session, self.job_id)
+            if job is None or job.generation != self.generation:
+                return
+            values = dict(job.stage_progress or {})
+            estimate = round(min(1.0, (finished + fraction) / n_chunks), 4)
+            if estimate <= values.get("verify", 0.0):
+                return
+            values["verify"] = estimate
+            job.stage_progress = values
+            job.progress = flow.overall_progress(values)
+            job.touched_at = utcnow()
+
     def stage_done(self, stage: str, seconds: float, count: int, **extra: float) -> None:
         with session_scope(self.url) as session:
             job = get_job(session, self.job_id)
@@ -244,6 +281,10 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
     try:
         paths = flow.job_paths(settings, job_id)
         workspace = flow.cached_workspace(paths.out)
+        if stage == "verify" and not workspace.done("verify"):
+            # a job restarted at verify: fan it out, as after the hypotheses stage
+            flow.fan_out_verify(settings, job_id, generation, len(workspace.load("hypotheses")))
+            return "fanned out"
         with run.watch():
             if workspace.done(stage):
                 seconds, count = 0.0, None  # finished before a crash; keep its timing
@@ -298,7 +339,14 @@ def verify_chunk_task(  # noqa: ANN001
         with run.watch():
             count = 0
             if not workspace.done(name) and not workspace.done("verify"):
-                count = pipeline.verify_chunk(paths.tour, workspace, _options(run), chunk, n_chunks)
+                count = pipeline.verify_chunk(
+                    paths.tour,
+                    workspace,
+                    _options(run),
+                    chunk,
+                    n_chunks,
+                    lambda fraction: run.chunk_progress(fraction, n_chunks),
+                )
         seconds = time.perf_counter() - start
         done, must_join = flow.record_chunk(
             settings, job_id, generation, chunk, n_chunks, count, seconds, started

@@ -264,6 +264,10 @@ def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
         done = after.add(get_job(stack, job["id"]))
     assert done["state"] == "succeeded", done
     after.check(moving=("verify",))
+    # progress inside the chunks, not only when one ends
+    chunks = done["stages"]["verify"]["chunks"]
+    steps = {round(k / chunks, 4) for k in range(chunks + 1)}
+    assert any(p not in steps for p in after.per_stage["verify"]), (chunks, after.per_stage)
     for stage, seconds in kept.items():
         assert done["stages"][stage]["seconds"] == seconds, stage  # not run again
     assert done["stages"]["verify"]["count"] == done["stages"]["hypotheses"]["count"]
