@@ -38,6 +38,7 @@ from pipeline.hypotheses import generate  # noqa: E402
 from pipeline.synth.generate import generate_tour  # noqa: E402
 from pipeline.synth.render import LABEL_CODES  # noqa: E402
 from pipeline.tour import load_tour  # noqa: E402
+from pipeline.training.config import load_config
 from pipeline.training.dataset import synth_options, tour_seeds  # noqa: E402
 from pipeline.verifiers import DEFAULT_MODEL  # noqa: E402
 from pipeline.verifiers.geometric import DOOR_VIEW_DEPTH_M  # noqa: E402
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--out", type=Path, default=Path("bench/out/door_occlusion"))
     args = parser.parse_args(argv)
-    config = json.loads(args.config.read_text())
+    config = load_config(args.config)
     verifier = OnnxVerifier(args.model, threads=int(os.environ["OMP_NUM_THREADS"]))
     rows: list[dict] = []
     room_pairs: list[dict] = []

@@ -45,6 +45,7 @@ from pipeline.layout_model import (  # noqa: E402
 from pipeline.synth import metrics, project  # noqa: E402
 from pipeline.tour import list_panos, load_tour  # noqa: E402
 from pipeline.training import layout_data  # noqa: E402
+from pipeline.training.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARK = ROOT / ".." / "shared" / "benchmark" / "zind_sample" / "000"
@@ -152,7 +153,7 @@ def contact_sheet(panos, documents: dict, gt, path: Path, count: int = 8) -> Non
 
 
 def heldout(config: Path, model_path: Path, sheet: Path | None) -> dict:
-    data = json.loads(config.read_text())["data"]
+    data = load_config(config)["data"]
     layout_data.build(data, ("val",))
     split = layout_data.load(data, "val")
     model = LayoutModel.load(model_path)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import os
 import sys
 from pathlib import Path
@@ -39,6 +38,7 @@ from pipeline.layout_model import (  # noqa: E402
 )
 from pipeline.synth.metrics import polygon_iou  # noqa: E402
 from pipeline.training import layout_data  # noqa: E402
+from pipeline.training.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {
@@ -81,7 +81,7 @@ def main() -> int:
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "layout.json")
     parser.add_argument("--from-targets", type=float, nargs="+", metavar="NOISE")
     args = parser.parse_args()
-    data = json.loads(args.config.read_text())["data"]
+    data = load_config(args.config)["data"]
     layout_data.build(data, ("val",))
     split = layout_data.load(data, "val")
     if args.from_targets:

@@ -34,6 +34,7 @@ from pipeline.files import atomic_write_json  # noqa: E402
 from pipeline.options import ReconstructOptions  # noqa: E402
 from pipeline.run import reconstruct  # noqa: E402
 from pipeline.synth.generate import generate_tour  # noqa: E402
+from pipeline.training.config import load_config  # noqa: E402
 from pipeline.training.dataset import synth_options, tour_seeds  # noqa: E402
 
 
@@ -56,7 +57,7 @@ def main() -> int:
         "threshold into this model card (rule: EDGE_THRESHOLD_RULE)",
     )
     args = parser.parse_args()
-    data = json.loads(args.config.read_text())["data"]
+    data = load_config(args.config)["data"]
     val = tour_seeds(data)["val"]
     first = val[0] if args.split == "val" else val[-1] + 1
     seeds = list(range(first, first + args.tours))

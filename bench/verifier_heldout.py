@@ -16,7 +16,6 @@ file itself, so a card and its model cannot drift apart unnoticed.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pipeline.training.config import load_config
 from pipeline.training.dataset import SOURCES, tour_seeds  # noqa: E402
 from pipeline.training.metrics import at_threshold, average_precision, pr_curve  # noqa: E402
 from pipeline.training.train import load_split  # noqa: E402
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", type=Path, default=Path("configs/verifier.json"))
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     args = parser.parse_args(argv)
-    config = json.loads(args.config.read_text())
+    config = load_config(args.config)
     verifier = OnnxVerifier(args.model)
     cached = config["input"].get("geometry", {}).get("features")
     if cached is not None and list(cached) != list(verifier.card.geometry_features):

@@ -28,7 +28,6 @@ skipped, so an interrupted run resumes. No torch here.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import time
@@ -41,6 +40,7 @@ from pipeline import conventions as cv
 from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import Hypotheses, generate
 from pipeline.tour import load_tour
+from pipeline.training.config import load_config
 from pipeline.verifiers.inputs import geometry_inputs, verifier_inputs
 from pipeline.verifiers.oracle import (
     ROTATION_TOLERANCE_DEG,
@@ -276,7 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=Path("configs/verifier.json"))
     args = parser.parse_args(argv)
-    files = build_all(json.loads(args.config.read_text()))
+    files = build_all(load_config(args.config))
     print({k: len(v) for k, v in files.items()})
 
 

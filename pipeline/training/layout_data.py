@@ -40,6 +40,7 @@ from pipeline.files import atomic_write_bytes
 from pipeline.synth import project, render, writer
 from pipeline.synth.home import GenOptions, generate_home
 from pipeline.synth.scene import build_scene
+from pipeline.training.config import load_config
 
 CORNER_SIGMA_COLUMNS = 1.0
 SPLITS = ("train", "val")
@@ -202,7 +203,7 @@ def main() -> int:
     parser.add_argument("--config", type=Path, default=Path("configs/layout.json"))
     parser.add_argument("--split", choices=SPLITS, action="append")
     args = parser.parse_args()
-    data = json.loads(args.config.read_text())["data"]
+    data = load_config(args.config)["data"]
     build(data, tuple(args.split or SPLITS))
     return 0
 

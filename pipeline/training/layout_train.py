@@ -26,6 +26,7 @@ import torch.nn.functional as F
 
 from pipeline.files import atomic_write_json, file_sha256
 from pipeline.training import layout_data
+from pipeline.training.config import load_config
 from pipeline.training.layout_model import OUTPUTS, build
 
 WDO_CLASS_WEIGHTS = (1.0, 2.0, 2.0, 2.0)  # none, door, window, opening
@@ -242,7 +243,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
     model = build(config["model"], height)
     parent = settings.get("init_from_config")
     if parent:  # fine-tuning: start from another run's best epoch (trained first if need be)
-        parent_config = json.loads(Path(parent).read_text())
+        parent_config = load_config(parent)
         if not (Path(parent_config["train"]["checkpoint_dir"]) / "best.pt").is_file():
             train(parent_config)
         model.load_state_dict(best_checkpoint(parent_config)[0].state_dict())
@@ -402,7 +403,7 @@ def main() -> int:
         "--export-only", action="store_true", help="export the run's best checkpoint as it is"
     )
     args = parser.parse_args()
-    config = json.loads(args.config.read_text())
+    config = load_config(args.config)
     if args.export_only:
         model, summary = best_checkpoint(config)
     else:

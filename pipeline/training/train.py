@@ -27,6 +27,7 @@ import torch.nn.functional as F
 
 from pipeline.files import file_sha256
 from pipeline.training import dataset, metrics
+from pipeline.training.config import load_config
 from pipeline.training.model import (
     build,
     flops_per_sample,
@@ -425,7 +426,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--model", type=Path, default=Path("models/verifier.onnx"))
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "2")
-    config = json.loads(args.config.read_text())
+    config = load_config(args.config)
 
     def log(message: str) -> None:
         print(time.strftime("%H:%M:%S"), message, flush=True)
