@@ -37,6 +37,14 @@ from api.db import (
 )
 from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
 from api.errors import ApiError, not_found, validation_details, validation_message
+from api.responses import (
+    JobPage,
+    JobRecord,
+    PanoListing,
+    UploadedLayout,
+    UploadedPano,
+    error_responses,
+)
 from api.schemas import IncrementalCreate, RestartBody, job_view
 from pipeline.export import OUTPUT_FILES, WGS84_FILE
 from pipeline.files import atomic_write_bytes
@@ -45,7 +53,7 @@ from worker import flow
 if TYPE_CHECKING:  # for annotations only; the routes import it where they run
     from pipeline.run import Workspace
 
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=error_responses(400, 401, 422, 500))
 
 _url = TypeAdapter(str)
 
@@ -190,7 +198,19 @@ _ONE_SHOT_DOC = {
 }
 
 
-@router.post("", status_code=202, openapi_extra=_ONE_SHOT_DOC, summary="Create a job")
+@router.post(
+    "",
+    status_code=202,
+    openapi_extra=_ONE_SHOT_DOC,
+    summary="Create a job",
+    response_model=None,
+    responses={
+        200: {"model": JobRecord, "description": "A retried create: the job of that id."},
+        201: {"model": JobRecord, "description": "An incremental upload, opened."},
+        202: {"model": JobRecord, "description": "Accepted and queued."},
+        **error_responses(413, 415, 429, 507),
+    },
+)
 async def create_job(
     request: Request,
     caller: CallerDep,
@@ -406,7 +426,12 @@ def _save(session: Session, job: Job) -> None:
     session.commit()
 
 
-@router.get("", summary="List the caller's jobs")
+@router.get(
+    "",
+    summary="List the caller's jobs",
+    response_model=None,
+    responses={200: {"model": JobPage}, **error_responses(403)},
+)
 def list_jobs(
     caller: CallerDep,
     settings: SettingsDep,
@@ -476,7 +501,7 @@ def _view_of(settings: Settings, caller: Caller, job_id: str) -> bytes:
     "/{job_id}",
     summary="A job's state, stage, progress, timings, errors and links",
     response_class=Response,
-    responses={200: {"content": {"application/json": {}}}},
+    responses={200: {"model": JobRecord}, **error_responses(404)},
 )
 async def get_job_route(job_id: str, request: Request) -> Response:
     # The hot path of polling clients: one thread hop for the database, JSON encoded once.
@@ -538,7 +563,16 @@ def _tour_bytes(tour: Path) -> int:
     return sum(p.stat().st_size for p in tour.rglob("*") if p.is_file())
 
 
-@router.put("/{job_id}/panos/{filename}", summary="Upload (or replace) one pano")
+@router.put(
+    "/{job_id}/panos/{filename}",
+    summary="Upload (or replace) one pano",
+    response_model=None,
+    responses={
+        200: {"model": UploadedPano, "description": "Replaced."},
+        201: {"model": UploadedPano, "description": "Stored."},
+        **error_responses(404, 409, 413, 415, 507),
+    },
+)
 async def put_pano(
     filename: str,
     request: Request,
@@ -590,7 +624,16 @@ async def put_pano(
     return JSONResponse(body, status_code=200 if replacing else 201)
 
 
-@router.put("/{job_id}/layouts/{filename}", summary="Upload (or replace) one layout file")
+@router.put(
+    "/{job_id}/layouts/{filename}",
+    summary="Upload (or replace) one layout file",
+    response_model=None,
+    responses={
+        200: {"model": UploadedLayout, "description": "Replaced."},
+        201: {"model": UploadedLayout, "description": "Stored."},
+        **error_responses(404, 409, 413, 415, 507),
+    },
+)
 async def put_layout(
     filename: str,
     request: Request,
@@ -626,7 +669,12 @@ async def put_layout(
     return JSONResponse(body, status_code=200 if replacing else 201)
 
 
-@router.delete("/{job_id}/panos/{filename}", status_code=204, summary="Remove one uploaded pano")
+@router.delete(
+    "/{job_id}/panos/{filename}",
+    status_code=204,
+    summary="Remove one uploaded pano",
+    responses=error_responses(404, 409),
+)
 def delete_pano(filename: str, job: JobDep, settings: SettingsDep) -> Response:
     _require_state(job, ("uploading",), "change the panos of")
     name = uploads.check_pano_name(filename)
@@ -637,7 +685,12 @@ def delete_pano(filename: str, job: JobDep, settings: SettingsDep) -> Response:
     return Response(status_code=204)
 
 
-@router.get("/{job_id}/panos", summary="What has arrived")
+@router.get(
+    "/{job_id}/panos",
+    summary="What has arrived",
+    response_model=None,
+    responses={200: {"model": PanoListing}, **error_responses(404)},
+)
 def list_panos(job: JobDep, settings: SettingsDep) -> dict:
     tour = flow.job_paths(settings, job.id).tour
     panos = []
@@ -667,7 +720,13 @@ def list_panos(job: JobDep, settings: SettingsDep) -> dict:
     }
 
 
-@router.post("/{job_id}/commit", status_code=202, summary="Finish an incremental upload")
+@router.post(
+    "/{job_id}/commit",
+    status_code=202,
+    summary="Finish an incremental upload",
+    response_model=None,
+    responses={202: {"model": JobRecord}, **error_responses(404, 409)},
+)
 def commit_job(
     job: JobDep,
     settings: SettingsDep,
@@ -690,7 +749,12 @@ def commit_job(
     return _accepted(job, settings, 202)
 
 
-@router.post("/{job_id}/cancel", summary="Stop the job (the running stage stops promptly)")
+@router.post(
+    "/{job_id}/cancel",
+    summary="Stop the job (the running stage stops promptly)",
+    response_model=None,
+    responses={200: {"model": JobRecord}, **error_responses(404, 409)},
+)
 def cancel_job(
     job: JobDep,
     settings: SettingsDep,
@@ -744,7 +808,13 @@ def _apply_decisions(job: Job, out: Path, workspace: Workspace) -> None:
     apply_decisions(workspace, decisions)
 
 
-@router.post("/{job_id}/restart", status_code=202, summary="Run an ended job again")
+@router.post(
+    "/{job_id}/restart",
+    status_code=202,
+    summary="Run an ended job again",
+    response_model=None,
+    responses={202: {"model": JobRecord}, **error_responses(404, 409, 410)},
+)
 def restart_job(
     job: JobDep,
     settings: SettingsDep,
@@ -801,7 +871,12 @@ def restart_job(
     return _accepted(job, settings, 202)
 
 
-@router.delete("/{job_id}", status_code=204, summary="Delete the job and its files")
+@router.delete(
+    "/{job_id}",
+    status_code=204,
+    summary="Delete the job and its files",
+    responses=error_responses(404, 409),
+)
 def delete_job(
     job: JobDep,
     settings: SettingsDep,

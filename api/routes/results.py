@@ -20,13 +20,18 @@ from api.core.config import Settings
 from api.db import Job
 from api.deps import JobDep, SettingsDep
 from api.errors import ApiError
+from api.responses import Alignment, AlignmentPage, ModelLayoutList, error_responses
 from pipeline.bev import hypothesis_preview
 from pipeline.export import WGS84_FILE, review_order
 from pipeline.files import atomic_write_json
 from pipeline.layout_model import LAYOUTS_DIR
 from worker import flow
 
-router = APIRouter(prefix="/v1/jobs", tags=["results"])
+router = APIRouter(
+    prefix="/v1/jobs",
+    tags=["results"],
+    responses=error_responses(400, 401, 404, 409, 410, 422, 500),
+)
 
 MEDIA_TYPES = {
     "floorplan.geojson": "application/geo+json",
@@ -77,12 +82,15 @@ for _name in MEDIA_TYPES:
         methods=["GET"],
         summary=f"Download {_name}",
         response_class=FileResponse,
+        responses={200: {"content": {MEDIA_TYPES[_name]: {}}, "description": "The file."}},
     )
 
 
 @router.get(
     "/{job_id}/model_layouts",
     summary="The layout model's room layouts of the job's panos (HorizonNet format)",
+    response_model=None,
+    responses={200: {"model": ModelLayoutList}},
 )
 def list_model_layouts(job: JobDep, settings: SettingsDep) -> dict[str, Any]:
     """The files ``panoplan layout`` writes, one per pano; empty when the tour brought its own
@@ -92,7 +100,12 @@ def list_model_layouts(job: JobDep, settings: SettingsDep) -> dict[str, Any]:
     return {"items": [{"name": n, "url": f"/v1/jobs/{job.id}/model_layouts/{n}"} for n in names]}
 
 
-@router.get("/{job_id}/model_layouts/{filename}", summary="One pano's layout by the layout model")
+@router.get(
+    "/{job_id}/model_layouts/{filename}",
+    summary="One pano's layout by the layout model",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/json": {}}, "description": "The layout file."}},
+)
 def get_model_layout(filename: str, job: JobDep, settings: SettingsDep) -> FileResponse:
     folder = result_path(job, settings, "report.json").parent / LAYOUTS_DIR
     path = folder / Path(filename).name
@@ -128,6 +141,7 @@ THUMBNAIL_WIDTH = 320
     "/{job_id}/thumbnails/{pano_id}.jpg",
     summary="A small JPEG of one of the job's panoramas (320 x 160), for review tools",
     response_class=Response,
+    responses={200: {"content": {"image/jpeg": {}}, "description": "The thumbnail."}},
 )
 def pano_thumbnail(pano_id: str, job: JobDep, settings: SettingsDep) -> Response:
     folder = flow.job_paths(settings, job.id).tour / "panos"
@@ -151,7 +165,12 @@ def pano_thumbnail(pano_id: str, job: JobDep, settings: SettingsDep) -> Response
     )
 
 
-@router.get("/{job_id}/alignments", summary="Alignment hypotheses, filtered and paginated")
+@router.get(
+    "/{job_id}/alignments",
+    summary="Alignment hypotheses, filtered and paginated",
+    response_model=None,
+    responses={200: {"model": AlignmentPage}},
+)
 def list_alignments(
     job: JobDep,
     settings: SettingsDep,
@@ -210,6 +229,7 @@ def _decode_cursor(cursor: str) -> int:
     "/{job_id}/alignments/{aid}/preview.png",
     summary="Aligned floor and ceiling BEVs of both panos, blended, matched W/D/O marked",
     response_class=Response,
+    responses={200: {"content": {"image/png": {}}, "description": "The preview."}},
 )
 def alignment_preview(aid: str, job: JobDep, settings: SettingsDep) -> Response:
     items = load_alignments(result_path(job, settings, "alignments.json"))
@@ -273,7 +293,12 @@ def _file_lock(path: Path):  # noqa: ANN202
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-@router.patch("/{job_id}/alignments/{aid}", summary="Record an annotator's accept / reject")
+@router.patch(
+    "/{job_id}/alignments/{aid}",
+    summary="Record an annotator's accept / reject",
+    response_model=None,
+    responses={200: {"model": Alignment}},
+)
 def decide_alignment(
     aid: str, body: Decision, job: JobDep, settings: SettingsDep
 ) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from sqlalchemy import func, select, text
 
 from api.db import JOB_STATES, Job, StageRun, WorkerBeat, utcnow
 from api.deps import SessionDep, SettingsDep
+from api.responses import Health
 from worker import flow
 
 log = logging.getLogger("panoplan.api")
@@ -21,7 +22,9 @@ log = logging.getLogger("panoplan.api")
 router = APIRouter(tags=["system"])
 
 
-@router.get("/healthz", summary="The process is up")
+@router.get(
+    "/healthz", summary="The process is up", response_model=None, responses={200: {"model": Health}}
+)
 def healthz() -> dict:
     return {"status": "ok"}
 
@@ -36,6 +39,7 @@ def _problem(part: str, error: BaseException) -> str:
 @router.get(
     "/readyz",
     summary="Broker reachable, a worker alive, data directory writable with room to spare",
+    responses={503: {"description": "Not ready: the failing check says which part."}},
 )
 def readyz(settings: SettingsDep, session: SessionDep) -> JSONResponse:
     checks: dict[str, dict[str, Any]] = {}

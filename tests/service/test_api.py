@@ -848,6 +848,21 @@ def test_openapi_and_error_shape(client: TestClient) -> None:
     assert "/v1/jobs/{job_id}/alignments" in spec["paths"]
     assert "multipart/form-data" in spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]
     assert_error(client.get("/v1/nothing"), 404, "not_found")
+    # the one error shape the service sends, for every error every /v1 operation documents
+    error_ref = {"$ref": "#/components/schemas/ErrorBody"}
+    assert "HTTPValidationError" not in spec["components"]["schemas"]
+    for path, operations in spec["paths"].items():
+        for method, operation in operations.items():
+            answers = operation["responses"]
+            if path.startswith("/v1/jobs"):
+                assert {"401", "422"} <= set(answers), (method, path)
+            for status, answer in answers.items():
+                if status.startswith(("4", "5")) and path.startswith("/v1"):
+                    assert answer["content"]["application/json"]["schema"] == error_ref
+    job = spec["paths"]["/v1/jobs/{job_id}"]["get"]["responses"]["200"]
+    assert job["content"]["application/json"]["schema"] == {
+        "$ref": "#/components/schemas/JobRecord"
+    }
 
 
 def test_images_are_checked_by_content(settings: Settings) -> None:
