@@ -5,7 +5,7 @@ stage results in ``.work``), reruns the posegraph, stitch and export stages in a
 copy with other edge thresholds and clash-test settings, scores each with
 ``pipeline.evaluate`` and prints mean localization and floorplan IoU per layout source.
 This is how the clash test's depth and share and the choice between thresholds were
-compared (docs/verifier.md, "Pose graph: free-space clashes"):
+compared (docs/experiments.md, "Thresholds and the pose graph"):
 
     python bench/synthetic_end_to_end.py --split val --tours 20 --verifiers onnx --out bench/out/e2e_val20
     python bench/posegraph_sweep.py bench/out/e2e_val20 --thresholds 0.35 0.5 --clash off 0.5:0.3

@@ -48,6 +48,12 @@ def main() -> int:
     parser.add_argument(
         "--thresholds", nargs="+", type=float, help="edge thresholds (default: the verifier's)"
     )
+    parser.add_argument(
+        "--assembly",
+        choices=["floor", "threshold"],
+        help="how alignments are chosen (default: the product's default; --thresholds and "
+        "--choose-edge-threshold mean threshold, where the edge threshold decides)",
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "synthetic_e2e")
     parser.add_argument(
         "--choose-edge-threshold",
@@ -57,6 +63,8 @@ def main() -> int:
         "threshold into this model card (rule: EDGE_THRESHOLD_RULE)",
     )
     args = parser.parse_args()
+    if args.assembly is None:
+        args.assembly = "threshold" if args.thresholds or args.choose_edge_threshold else "floor"
     data = load_config(args.config)["data"]
     val = tour_seeds(data)["val"]
     first = val[0] if args.split == "val" else val[-1] + 1
@@ -70,12 +78,16 @@ def main() -> int:
         if not (tour / "zind_data.json").is_file():
             generate_tour(tour, synth_options(seed, data))
         for layouts, verifier, threshold in settings:
-            out = args.out / f"out_{seed}_{layouts}_{verifier}_{threshold or 'default'}"
+            out = (
+                args.out
+                / f"out_{seed}_{layouts}_{verifier}_{threshold or 'default'}_{args.assembly}"
+            )
             options = ReconstructOptions(
                 layouts=layouts,
                 verifier=verifier,
                 model=str(args.model) if verifier == "onnx" and args.model else None,
                 threshold=threshold,
+                assembly=args.assembly,
             )
             start = time.perf_counter()
             reconstruct(tour, out, options)

@@ -210,7 +210,7 @@ def spanning_tree_poses(nodes: list[int], edges: list[PairEdge]) -> dict[int, np
 
 #: Free-space clash (``clash_free_groups``): a share of one pano's contour lies deeper than
 #: CLASH_DEPTH_M inside another's room (``RoomShapes.clash``). Chosen on 20 synthetic validation
-#: tours (GT and noisy layouts; docs/verifier.md, "Pose graph: free-space clashes").
+#: tours (GT and noisy layouts; docs/experiments.md, "Thresholds and the pose graph").
 CLASH_DEPTH_M = 0.5
 CLASH_SHARE = 0.3
 CLASH_CONTOUR_SAMPLES = 64
