@@ -1,21 +1,24 @@
 """Celery tasks: one per stage step, over a job id. They only call the pipeline's functions.
 
 Every task starts by claiming its step in the job record (generation and dispatch
-token must match), so a duplicate, stale or cancelled message does nothing. While
-it runs, a watchdog thread touches the record (so the reconciler knows the task is
-alive) and stops the stage promptly when the job is cancelled.
+token must match), so a duplicate, stale or cancelled message does nothing. The stage
+itself runs in a child process of its own (``worker.isolate``); while it runs, a watchdog
+thread touches the record (so the reconciler knows the task is alive) and, when the job
+is cancelled, the child is killed at once, even inside a C call. A stage past
+``PANOPLAN_STAGE_SOFT_TIME_LIMIT_S`` is killed the same way and fails the job with
+``stage_timeout``, naming the stage; it is not dispatched again.
 """
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import TypeVar
 
 from celery import signals
 from celery.exceptions import SoftTimeLimitExceeded
@@ -36,8 +39,10 @@ from api.db import (
 from pipeline import run as pipeline
 from worker import flow
 from worker.celery_app import celery_app
+from worker.isolate import StageTimeout, Stopped, run_isolated
 
 log = logging.getLogger("panoplan.worker")
+T = TypeVar("T")
 
 # Errors worth a retry: the database or the broker was briefly away. Bad input and bugs
 # are not retried.
@@ -61,8 +66,6 @@ class StepRun:
         self.options: dict = {}
         self.cancelled = threading.Event()
         self._last_progress = 0.0
-        self._lock = threading.Lock()
-        self._active = False
 
     def begin(self) -> bool:
         now = utcnow()
@@ -92,8 +95,8 @@ class StepRun:
 
     @contextmanager
     def watch(self) -> Iterator[None]:
-        """Touch the record while the body runs; interrupt the body when the job is cancelled."""
-        target = threading.get_ident()
+        """Touch the record while the body runs; flag ``cancelled`` when the job stops being
+        this task's (cancelled, restarted or deleted), which stops :meth:`isolated` work."""
         stop = threading.Event()
 
         def loop() -> None:
@@ -102,12 +105,6 @@ class StepRun:
                 try:
                     if not self._still_ours():
                         self.cancelled.set()
-                        with self._lock:
-                            if self._active:
-                                # Raise JobCancelled in the task's thread at its next bytecode.
-                                ctypes.pythonapi.PyThreadState_SetAsyncExc(
-                                    ctypes.c_ulong(target), ctypes.py_object(JobCancelled)
-                                )
                         return
                     if time.monotonic() - last_touch >= self.settings.touch_interval_s:
                         self.touch()
@@ -116,18 +113,22 @@ class StepRun:
                     log.debug("watchdog of job %s: %s", self.job_id, error)
 
         thread = threading.Thread(target=loop, name=f"watch-{self.job_id}", daemon=True)
-        with self._lock:
-            self._active = True
         thread.start()
         try:
             yield
         finally:
-            with self._lock:
-                self._active = False
             stop.set()
             thread.join(timeout=5)
         if self.cancelled.is_set():
             raise JobCancelled()
+
+    def isolated(self, work: Callable[[], T]) -> T:
+        """``work()`` in a child process that a cancel or the stage's time limit kills at
+        once, inside a C call too (``worker.isolate``)."""
+        try:
+            return run_isolated(work, self.cancelled, self.settings.stage_soft_time_limit_s)
+        except Stopped:
+            raise JobCancelled() from None
 
     def touch(self) -> None:
         with session_scope(self.url) as session:
@@ -233,6 +234,17 @@ class StepRun:
             flow.queue_webhook(self.settings, self.job_id)
 
 
+def preload(workspace: pipeline.Workspace) -> None:
+    """Load verification's inputs in this process, so that each chunk's child process
+    inherits them instead of reading them again (consecutive chunks of a job on one
+    process read them once)."""
+    bevs = workspace.load("bev")
+    for pano_id in bevs:
+        bevs[pano_id]
+    workspace.load("layout")
+    workspace.load("hypotheses")
+
+
 def _options(run: StepRun):  # noqa: ANN202
     from pipeline.options import ReconstructOptions
 
@@ -257,7 +269,7 @@ def _handle_error(task, run: StepRun, error: BaseException) -> str:  # noqa: ANN
         log.error("job %s: model unavailable: %s", run.job_id, error)
         run.fail("model_unavailable", f"server error: {error}")
         return "failed"
-    if isinstance(error, SoftTimeLimitExceeded):
+    if isinstance(error, SoftTimeLimitExceeded | StageTimeout):
         run.fail(
             "stage_timeout",
             f"stage {run.stage} ran past its time limit of "
@@ -289,8 +301,9 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
             if workspace.done(stage):
                 seconds, count = 0.0, None  # finished before a crash; keep its timing
             else:
-                result = pipeline.run_stage(
-                    stage, paths.tour, workspace, _options(run), run.progress
+                options = _options(run)
+                result = run.isolated(
+                    lambda: pipeline.run_stage(stage, paths.tour, workspace, options, run.progress)
                 )
                 seconds, count = result.seconds, result.count
         if count is None:
@@ -339,13 +352,17 @@ def verify_chunk_task(  # noqa: ANN001
         with run.watch():
             count = 0
             if not workspace.done(name) and not workspace.done("verify"):
-                count = pipeline.verify_chunk(
-                    paths.tour,
-                    workspace,
-                    _options(run),
-                    chunk,
-                    n_chunks,
-                    lambda fraction: run.chunk_progress(fraction, n_chunks),
+                options = _options(run)
+                preload(workspace)
+                count = run.isolated(
+                    lambda: pipeline.verify_chunk(
+                        paths.tour,
+                        workspace,
+                        options,
+                        chunk,
+                        n_chunks,
+                        lambda fraction: run.chunk_progress(fraction, n_chunks),
+                    )
                 )
         seconds = time.perf_counter() - start
         done, must_join = flow.record_chunk(

@@ -442,24 +442,32 @@ def database(tmp_path: Path) -> Iterator[Database]:
     db.drop()
 
 
-def kill_inside_a_later_chunk(job: dict, get, kill) -> dict:  # noqa: ANN001
-    """Wait for the first verification chunk to be counted, then kill a third into the next.
+def finished_chunks(log: Path) -> int:
+    """Verification chunks a worker log says succeeded."""
+    text = log.read_text(errors="replace") if log.is_file() else ""
+    return sum(
+        "panoplan.verify_chunk[" in line and "succeeded in" in line for line in text.splitlines()
+    )
+
+
+def kill_inside_a_later_chunk(job: dict, get, kill, log: Path) -> dict:  # noqa: ANN001
+    """Wait for the first verification chunk to finish, then kill a third into the next.
 
     The worker runs one pool process, so the job has several chunks run one after the
-    other (PANOPLAN_VERIFY_CHUNKS_PER_PROCESS); the first one's time tells where the next
-    one's middle is on this machine today.
+    other (PANOPLAN_VERIFY_CHUNKS_PER_PROCESS); the first one's time (from its worker's
+    ``log``) tells where the next one's middle is on this machine today.
     """
+    before = finished_chunks(log)
     started = time.monotonic()
     deadline = started + 60
-    while job["stages"]["verify"]["progress"] == 0 and time.monotonic() < deadline:
+    while finished_chunks(log) == before and time.monotonic() < deadline:
         time.sleep(0.05)
-        job = get()
     chunk_s = time.monotonic() - started
-    assert 0 < job["stages"]["verify"]["progress"] < 1.0, job["stages"]["verify"]
     time.sleep(min(chunk_s / 3, 2.0))
     running = get()
     assert running["state"] == "running" and running["stage"] == "verify", running
-    assert running["stages"]["verify"]["progress"] == job["stages"]["verify"]["progress"]
+    assert 0 < running["stages"]["verify"]["progress"] < 1.0, running["stages"]["verify"]
+    assert finished_chunks(log) == before + 1, "the second chunk ended before the kill"
     kill()  # SIGKILL: no warm shutdown, no ack, the message stays unacked
     return running
 

@@ -278,6 +278,7 @@ def test_serve_restarts_a_killed_worker_and_the_job_finishes(
         running,
         lambda: embedded.client.get(f"/v1/jobs/{job_id}").json(),
         lambda: os.killpg(worker, signal.SIGKILL),  # the worker and its pool, mid-chunk
+        embedded.log,
     )
     job = embedded.wait_state(job_id, {}, timeout=120)
     assert job["state"] == "succeeded", job

@@ -364,7 +364,10 @@ def test_worker_killed_mid_verification_and_the_job_still_finishes(
     job = submit(service, big_tour, BIG_OPTIONS)
     running = wait_stage(service, job["id"], "verify", 60)
     killed = kill_inside_a_later_chunk(
-        running, lambda: get_job(service, job["id"]), lambda: service.kill_worker(worker)
+        running,
+        lambda: get_job(service, job["id"]),
+        lambda: service.kill_worker(worker),
+        service.logs / "worker0.log",
     )
     assert get_job(service, job["id"])["state"] == "running"
     service.start_worker(concurrency=1)
