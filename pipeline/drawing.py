@@ -18,6 +18,7 @@ so every machine draws the same letters and measures them alike.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -247,11 +248,16 @@ def openings_from(wdos: list[dict], poses: PoseGraphResult) -> list[Opening]:
     return result
 
 
-def _measure(text: str, size: float, bold: bool = False) -> float:
+@functools.lru_cache(maxsize=32)
+def _font(points: int, bold: bool):  # noqa: ANN202
     from PIL import ImageFont
 
-    font = ImageFont.truetype(str(FONT_BOLD if bold else FONT_REGULAR), max(1, round(size * 4)))
-    return font.getlength(text) / 4
+    return ImageFont.truetype(str(FONT_BOLD if bold else FONT_REGULAR), points)
+
+
+def _measure(text: str, size: float, bold: bool = False) -> float:
+    """Width of ``text`` in sheet units at ``size``, by DejaVu Sans's metrics."""
+    return _font(max(1, round(size * 4)), bold).getlength(text) / 4
 
 
 def _rings(geometry: BaseGeometry) -> list[list[np.ndarray]]:
@@ -493,14 +499,13 @@ def _rgb(colour: str) -> tuple[int, int, int]:
 
 def render_png(sheet: Sheet, max_width_px: int = 3200) -> bytes:
     """The sheet as a PNG, drawn at twice its size and halved, for smooth edges."""
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     scale = min(1.5, max_width_px / sheet.width)
     factor = 2 * scale
     size = (max(1, round(sheet.width * factor)), max(1, round(sheet.height * factor)))
     image = Image.new("RGB", size, PAPER)
     draw = ImageDraw.Draw(image)
-    fonts: dict[tuple[int, bool], ImageFont.FreeTypeFont] = {}
     for item in sheet.items:
         if isinstance(item, Shape):
             flat = [[tuple(p) for p in ring * factor] for ring in item.rings]
@@ -533,13 +538,9 @@ def render_png(sheet: Sheet, max_width_px: int = 3200) -> bytes:
                 joint="curve",
             )
         else:
-            key = (round(item.size * factor), item.bold)
-            if key not in fonts:
-                fonts[key] = ImageFont.truetype(
-                    str(FONT_BOLD if item.bold else FONT_REGULAR), key[0]
-                )
+            font = _font(round(item.size * factor), item.bold)
             anchor = {"start": "ls", "middle": "ms", "end": "rs"}[item.anchor]
-            draw.text((item.x * factor, item.y * factor), item.text, font=fonts[key],
+            draw.text((item.x * factor, item.y * factor), item.text, font=font,
                       fill=_rgb(item.colour), anchor=anchor)  # fmt: skip
     image = image.reduce(2)  # 2 x 2 box filter: the smooth edges, at a fraction of a resize
     buffer = io.BytesIO()

@@ -84,6 +84,17 @@ class Workspace:
             )
         return pickle.loads(zlib.decompress(data[len(STATE_HEADER) :]))
 
+    def remove_partial(self, name: str) -> None:
+        """Delete what a killed writer of ``name`` left half-written: its temporary files (a
+        stage's result; for export, the output files too). Finished files stay."""
+        folders = [self.work_dir] + (
+            [self.out_dir, self.out_dir / "layouts"] if name == "export" else []
+        )
+        for folder in folders:
+            pattern = ".*.tmp" if folder != self.work_dir else f".{name}.*.tmp"
+            for path in folder.glob(pattern):
+                path.unlink(missing_ok=True)
+
     def first_unfinished(self) -> str | None:
         return next((stage for stage in STAGES if not self.done(stage)), None)
 

@@ -80,6 +80,14 @@ celery_app = make_celery()
 def _prepare(**_kwargs) -> None:
     settings = get_settings()
     ensure_broker_dirs(settings)
-    # Import the pipeline (OpenCV, GTSAM, ONNX Runtime: about a second) once, before the pool
-    # forks, so no stage pays for it.
+    # Import the pipeline and the libraries its stages import when they first run (OpenCV,
+    # GTSAM, ONNX Runtime, the drawing's PDF and DXF writers: seconds in all) once, before
+    # the pool forks: each stage runs in a child forked from a pool process
+    # (worker.isolate), so anything imported there would be imported again by every stage.
+    import ezdxf  # noqa: F401
+    import fpdf  # noqa: F401
+    import onnxruntime  # noqa: F401
+    from PIL import Image, ImageDraw, ImageFont  # noqa: F401
+
+    import pipeline.layout_model  # noqa: F401
     import pipeline.run  # noqa: F401

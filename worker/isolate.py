@@ -2,11 +2,12 @@
 even inside a C call (an OpenCV fill, an onnxruntime session), which no exception raised
 into a thread can interrupt.
 
-The child is forked from the task's process: it inherits the stage outputs already loaded
-there (copy on write) and opens its own database connections (``api.db.get_engine`` keeps
-one engine per process). Its return value or its exception comes back pickled through a
-pipe. The parent waits on that pipe, and kills the child (SIGKILL) the moment ``stop`` is
-set or ``limit_s`` has passed; the child also dies with its parent (PR_SET_PDEATHSIG).
+The child is forked from the task's process and inherits what is loaded there (copy on
+write). It touches neither the database nor the broker: its progress reports, and then its
+return value or its exception, come back to the parent as pickled frames through a pipe,
+and the parent records the progress. The parent kills the child (SIGKILL) the moment
+``stop`` is set, ``limit_s`` has passed or recording the progress raises (a cancel seen
+there); the child also dies with its parent (PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import os
 import pickle
 import select
 import signal
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -42,51 +44,80 @@ class ChildDied(RuntimeError):
     """The child ended without an answer (killed from outside, or out of memory)."""
 
 
-def _child(fn: Callable[[], object], write_fd: int) -> None:
-    try:
-        for name in ("SIGTERM", "SIGINT", "SIGQUIT", "SIGUSR1"):
-            signal.signal(getattr(signal, name), signal.SIG_DFL)
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        answer: tuple[str, object] = ("value", fn())
-    except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent
-        answer = ("error", error)
-    try:
-        data = pickle.dumps(answer)
-    except Exception:  # noqa: BLE001 - an unpicklable value or exception
-        kind, value = answer
-        data = pickle.dumps(("error", RuntimeError(f"{type(value).__name__}: {value}")))
+def _send(pipe, frame: tuple) -> None:  # noqa: ANN001
+    data = pickle.dumps(frame)
+    pipe.write(struct.pack("!Q", len(data)) + data)
+    pipe.flush()
+
+
+def _child(work: Callable[[Callable[..., None]], object], write_fd: int) -> None:
     with os.fdopen(write_fd, "wb") as pipe:
-        pipe.write(data)
+        try:
+            for name in ("SIGTERM", "SIGINT", "SIGQUIT", "SIGUSR1"):
+                signal.signal(getattr(signal, name), signal.SIG_DFL)
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+            answer: tuple[str, object] = (
+                "value",
+                work(lambda *args: _send(pipe, ("progress", args))),
+            )
+        except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent
+            answer = ("error", error)
+        try:
+            _send(pipe, answer)
+        except Exception:  # noqa: BLE001 - an unpicklable value or exception
+            kind, value = answer
+            _send(pipe, ("error", RuntimeError(f"{type(value).__name__}: {value}")))
+
+
+def _frames(buffer: bytearray) -> list[tuple]:
+    """Whole frames at the front of ``buffer``, removed from it."""
+    frames = []
+    while len(buffer) >= 8:
+        (size,) = struct.unpack("!Q", buffer[:8])
+        if len(buffer) < 8 + size:
+            break
+        frames.append(pickle.loads(bytes(buffer[8 : 8 + size])))
+        del buffer[: 8 + size]
+    return frames
 
 
 def run_isolated(
-    fn: Callable[[], T],
+    work: Callable[[Callable[..., None]], T],
     stop: threading.Event,
     limit_s: float | None = None,
+    on_progress: Callable[..., None] | None = None,
     poll_s: float = 0.1,
 ) -> T:
-    """``fn()`` in a forked child: its value, or its exception raised here; :class:`Stopped`
-    or :class:`StageTimeout` once the child has been killed for ``stop`` or ``limit_s``."""
+    """``work(report)`` in a forked child, where ``report(*args)`` reaches ``on_progress``
+    here: its value, or its exception raised here; :class:`Stopped` or
+    :class:`StageTimeout` once the child has been killed for ``stop`` or ``limit_s``."""
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: never returns into the caller's code
         os.close(read_fd)
         try:
-            _child(fn, write_fd)
+            _child(work, write_fd)
         finally:
             os._exit(0)
     os.close(write_fd)
     started = time.monotonic()
-    chunks: list[bytes] = []
+    buffer = bytearray()
+    answer: tuple | None = None
     reaped = False
     try:
-        while True:
+        while answer is None:
             ready, _, _ = select.select([read_fd], [], [], poll_s)
             if ready:
                 data = os.read(read_fd, 1 << 20)
                 if not data:
-                    break  # the child closed its end: it is done
-                chunks.append(data)
+                    break  # the child closed its end without an answer
+                buffer += data
+                for frame in _frames(buffer):
+                    if frame[0] == "progress":
+                        if on_progress is not None:
+                            on_progress(*frame[1])
+                    else:
+                        answer = frame
                 continue
             if stop.is_set():
                 raise Stopped()
@@ -102,14 +133,14 @@ def run_isolated(
             except ProcessLookupError:
                 pass
             os.waitpid(pid, 0)
-    if not chunks:
+    if answer is None:
         how = (
             f"signal {-os.waitstatus_to_exitcode(status)}"
             if os.WIFSIGNALED(status)
             else "no answer"
         )
         raise ChildDied(f"the stage's process ended without a result ({how})")
-    kind, value = pickle.loads(b"".join(chunks))
+    kind, value = answer
     if kind == "error":
         raise value
     return value

@@ -39,7 +39,7 @@ from api.db import (
 from pipeline import run as pipeline
 from worker import flow
 from worker.celery_app import celery_app
-from worker.isolate import StageTimeout, Stopped, run_isolated
+from worker.isolate import ChildDied, StageTimeout, Stopped, run_isolated
 
 log = logging.getLogger("panoplan.worker")
 T = TypeVar("T")
@@ -122,13 +122,26 @@ class StepRun:
         if self.cancelled.is_set():
             raise JobCancelled()
 
-    def isolated(self, work: Callable[[], T]) -> T:
-        """``work()`` in a child process that a cancel or the stage's time limit kills at
-        once, inside a C call too (``worker.isolate``)."""
+    def isolated(
+        self,
+        work: Callable[[Callable[..., None]], T],
+        on_progress: Callable[..., None],
+        workspace: pipeline.Workspace,
+        writes: str,
+    ) -> T:
+        """``work(report)`` in a child process that a cancel or the stage's time limit kills
+        at once, inside a C call too (``worker.isolate``); what it reports reaches
+        ``on_progress`` in this process. A killed child's half-written result ``writes``
+        is removed."""
         try:
-            return run_isolated(work, self.cancelled, self.settings.stage_soft_time_limit_s)
-        except Stopped:
-            raise JobCancelled() from None
+            return run_isolated(
+                work, self.cancelled, self.settings.stage_soft_time_limit_s, on_progress
+            )
+        except (Stopped, StageTimeout, ChildDied, JobCancelled, SoftTimeLimitExceeded) as error:
+            workspace.remove_partial(writes)
+            if isinstance(error, Stopped):
+                raise JobCancelled() from None
+            raise
 
     def touch(self) -> None:
         with session_scope(self.url) as session:
@@ -303,7 +316,12 @@ def stage_task(self, job_id: str, generation: int, token: str, stage: str) -> st
             else:
                 options = _options(run)
                 result = run.isolated(
-                    lambda: pipeline.run_stage(stage, paths.tour, workspace, options, run.progress)
+                    lambda report: pipeline.run_stage(
+                        stage, paths.tour, workspace, options, report
+                    ),
+                    run.progress,
+                    workspace,
+                    stage,
                 )
                 seconds, count = result.seconds, result.count
         if count is None:
@@ -355,14 +373,12 @@ def verify_chunk_task(  # noqa: ANN001
                 options = _options(run)
                 preload(workspace)
                 count = run.isolated(
-                    lambda: pipeline.verify_chunk(
-                        paths.tour,
-                        workspace,
-                        options,
-                        chunk,
-                        n_chunks,
-                        lambda fraction: run.chunk_progress(fraction, n_chunks),
-                    )
+                    lambda report: pipeline.verify_chunk(
+                        paths.tour, workspace, options, chunk, n_chunks, report
+                    ),
+                    lambda fraction: run.chunk_progress(fraction, n_chunks),
+                    workspace,
+                    name,
                 )
         seconds = time.perf_counter() - start
         done, must_join = flow.record_chunk(

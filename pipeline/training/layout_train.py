@@ -312,7 +312,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             print(
                 f"[layout train] step {step}/{total_steps} epoch {epoch + 1} "
                 + " ".join(f"{key} {value:.3f}" for key, value in mean.items())
-                + f" ({rate:.2f} steps/s this session)",
+                + f" ({rate:.2f} steps/s in this run)",
                 flush=True,
             )
         if step % steps_per_epoch == 0:

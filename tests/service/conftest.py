@@ -417,9 +417,10 @@ def synth_tour() -> Iterator[Path]:
 # SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier, and
 # the threshold's way of choosing alignments (these tests are about the service; the floor's
 # assembly, seconds on this many panos, is tested on the small tours and in test_assemble).
-# 28 rooms: 14,350 hypotheses, verified in about 4 s on a 2.6 GHz 2-core Xeon (20 rooms gave
-# 7,658 in 2 s once the geometry features were batched: too short for these tests).
-BIG_TOUR = {"seed": 7, "rooms": 28, "panos_per_room": "2-3", "size": "512x256"}
+# 20 rooms: 7,658 hypotheses, about 6 s of verification on 2 cores here. A cancel kills the
+# running stage's process at once, and the kill tests time their kill by the first chunk's
+# own length, so the floor need not be bigger.
+BIG_TOUR = {"seed": 7, "rooms": 20, "panos_per_room": "2-3", "size": "512x256"}
 BIG_OPTIONS = {"verifier": "geometric", "assembly": "threshold"}
 
 
