@@ -99,7 +99,7 @@ def main() -> int:
                         data={"options": '{"layouts": "gt"}', "id": f"kill-{trial}"},
                     )
                     job_id = answer.json()["id"]
-                    delay = rng.uniform(0.3, 0.9 * job_seconds)
+                    delay = rng.uniform(0.1, job_seconds)
                     time.sleep(delay)
                     record = client.get(f"/v1/jobs/{job_id}").json()
                     workers = children(serve.pid)
