@@ -7,7 +7,7 @@ import hmac
 from dataclasses import dataclass
 from pathlib import Path
 
-from api.core.config import Settings
+from core.config import Settings
 
 ANONYMOUS = "anonymous"
 

@@ -9,9 +9,9 @@ from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from api.auth import ANONYMOUS, Caller, KeyStore
-from api.core.config import Settings
-from api.db import Job, get_job, session_scope
 from api.errors import ApiError, not_found
+from core.config import Settings
+from core.db import Job, get_job, session_scope
 
 
 def get_settings(request: Request) -> Settings:

@@ -14,10 +14,10 @@ from fastapi.staticfiles import StaticFiles
 
 from api import errors
 from api.auth import KeyStore
-from api.core.config import Settings, get_settings
-from api.db import get_engine
 from api.retention import remove_expired
 from api.routes import jobs, results, system
+from core.config import Settings, get_settings
+from core.db import get_engine
 
 log = logging.getLogger("panoplan.api")
 WORKBENCH_DIR = Path(__file__).parent / "workbench"

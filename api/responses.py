@@ -1,6 +1,6 @@
 """What the API answers, as pydantic models: the OpenAPI document states every answer's
 schema and the one error shape the service sends (``{"error": {...}}``, never FastAPI's
-``detail``). The routes build plain dicts (``api.schemas.job_view``); these models describe
+``detail``). The routes build plain dicts (``core.jobs.job_view``); these models describe
 them, and the schemathesis suite checks that the answers conform.
 """
 

@@ -8,9 +8,9 @@ import time
 
 from sqlalchemy import select, update
 
-from api.core.config import Settings
-from api.db import Job, session_scope, utcnow
-from worker import flow
+from core import flow
+from core.config import Settings
+from core.db import Job, JobState, session_scope, utcnow
 
 STAGING_MAX_AGE_S = 3600
 
@@ -33,12 +33,16 @@ def expire_abandoned_uploads(settings: Settings) -> list[str]:
     expired, notify = [], []
     with session_scope(settings.resolved_database_url) as session:
         stale = session.execute(
-            select(Job).where(Job.state == "uploading", Job.created_at <= cutoff)
+            select(Job).where(Job.state == JobState.UPLOADING, Job.created_at <= cutoff)
         ).scalars()
         for job in stale.all():
             won = session.execute(
                 update(Job)
-                .where(Job.id == job.id, Job.state == "uploading", Job.generation == job.generation)
+                .where(
+                    Job.id == job.id,
+                    Job.state == JobState.UPLOADING,
+                    Job.generation == job.generation,
+                )
                 .values(generation=Job.generation + 1)
             ).rowcount
             if won != 1:
@@ -48,7 +52,7 @@ def expire_abandoned_uploads(settings: Settings) -> list[str]:
                 f"the upload was not committed within {settings.upload_ttl_s} s "
                 "(PANOPLAN_UPLOAD_TTL_S); its files were removed: create the job again"
             )
-            if flow.finish_job(settings, session, job, "failed", "upload_expired", message):
+            if flow.finish_job(settings, session, job, JobState.FAILED, "upload_expired", message):
                 notify.append(job.id)
             flow.remove_job_files(settings, job.id)
             job.files_removed_at = now

@@ -1,17 +1,11 @@
-"""Public views of the records (what the API answers and the webhook posts)."""
+"""Request bodies of the API (what it answers: ``api.responses``, ``core.jobs``)."""
 
 from __future__ import annotations
 
 import datetime as dt
-import json
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field, HttpUrl
-
-from api.core.config import Settings
-from api.db import Job
-from pipeline.export import OUTPUT_FILES, WGS84_FILE
-from worker.flow import STAGES, job_paths
 
 
 def iso(value: dt.datetime | None) -> str | None:
@@ -39,79 +33,3 @@ class RestartBody(BaseModel):
         "(PATCH /alignments/{id}): rejected alignments are never pose-graph edges, accepted "
         "ones always are. Only the assembly, the pose graph, stitching and export run again.",
     )
-
-
-def job_links(job: Job) -> dict[str, str]:
-    base = f"/v1/jobs/{job.id}"
-    links = {"self": base, "cancel": f"{base}/cancel", "restart": f"{base}/restart"}
-    if job.state == "uploading":
-        links.update(panos=f"{base}/panos", commit=f"{base}/commit")
-    if job.state == "succeeded" and job.files_removed_at is None:
-        for name in OUTPUT_FILES:
-            links[name] = f"{base}/{name}"
-        if (job.options or {}).get("georef"):
-            links[WGS84_FILE] = f"{base}/{WGS84_FILE}"
-        links["alignments"] = f"{base}/alignments"
-    return links
-
-
-def job_view(job: Job, settings: Settings) -> dict[str, Any]:
-    progress = job.stage_progress or {}
-    timings = job.timings or {}
-    stages = {}
-    for stage in STAGES:
-        fraction = float(progress.get(stage, 0.0))
-        if stage in timings:
-            state = "done"
-        elif job.stage == stage and job.state == "running":
-            state = "running"
-        else:
-            state = "pending"
-        stages[stage] = {
-            "state": state,
-            "progress": round(fraction, 4),
-            "seconds": timings.get(stage, {}).get("seconds"),
-            "count": timings.get(stage, {}).get("count"),
-        }
-        # e.g. verify's wall_seconds (first chunk start to join) and its number of chunks
-        extra = {k: v for k, v in timings.get(stage, {}).items() if k not in ("seconds", "count")}
-        stages[stage].update(extra)
-    quality = None
-    if job.state == "succeeded" and job.files_removed_at is None:
-        # the floorplan's quality verdict, from the job's report (pipeline/quality.py)
-        try:
-            report = json.loads((job_paths(settings, job.id).out / "report.json").read_bytes())
-            quality = report.get("quality")
-        except (OSError, ValueError):
-            quality = None
-    error = None
-    if job.error_code:
-        error = {"code": job.error_code, "message": job.error_message, "stage": job.error_stage}
-    return {
-        "id": job.id,
-        "state": job.state,
-        "stage": job.stage,
-        "generation": job.generation,
-        "progress": round(float(job.progress or 0.0), 4),
-        "stages": stages,
-        "error": error,
-        "quality": quality,
-        "options": job.options,
-        "upload": job.upload,
-        "created_at": iso(job.created_at),
-        "committed_at": iso(job.committed_at),
-        "started_at": iso(job.started_at),
-        "finished_at": iso(job.finished_at),
-        "retention_seconds": settings.retention_s,
-        "expires_at": iso(job.expires_at),
-        "files_removed": job.files_removed_at is not None,
-        "webhook": None
-        if not job.webhook
-        else {
-            "url": job.webhook,
-            "attempts": job.webhook_attempts,
-            "delivered_at": iso(job.webhook_delivered_at),
-            "error": job.webhook_error,
-        },
-        "links": job_links(job),
-    }

@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         os.environ["PANOPLAN_DATA_DIR"] = str(args.data_dir)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-    from api.core.config import get_settings
+    from core.config import get_settings
 
     get_settings.cache_clear()
     settings = get_settings()

@@ -18,8 +18,8 @@ import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
 
-from api.core.config import Settings
 from api.errors import ApiError, insufficient_storage
+from core.config import Settings
 from pipeline import files, validate
 from pipeline.data import TourError
 from pipeline.tour import check_horizon_net_document, check_zind_document

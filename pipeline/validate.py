@@ -10,6 +10,7 @@ accepts is one the reconstruction reads. Every problem raises :class:`InputError
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import cv2
@@ -111,18 +112,94 @@ def check_panorama(data: bytes, name: str) -> ImageInfo:
 
 
 def check_complete(data: bytes, name: str, info: ImageInfo) -> None:
-    """The whole file of a panorama whose header was read: complete and decodable."""
+    """The whole file of a panorama whose header was read: complete and decodable, in
+    memory that does not grow with the image (a PNG of 16384 x 8192 pixels is checked
+    without its 400 MB of pixels)."""
+    damaged = InputError(
+        f"{name}: the {info.kind.upper()} data is damaged or truncated; export it again",
+        "undecodable_image",
+    )
+    if info.kind == "png":
+        if not png_is_complete(data):
+            raise damaged
+        return
     # libjpeg decodes a truncated JPEG with a grey bottom and only a warning: look for its
     # end-of-image marker first.
-    truncated = info.kind == "jpeg" and not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9"
-    # A JPEG is decoded at 1/8 scale: the whole compressed stream is still read, 10x faster.
-    flags = cv2.IMREAD_REDUCED_COLOR_8 if info.kind == "jpeg" else cv2.IMREAD_UNCHANGED
-    image = None if truncated else cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9":
+        raise damaged
+    # decoded at 1/8 scale: the whole compressed stream is still read, 10x faster, 1/64 of
+    # the pixels' memory
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_COLOR_8)
     if image is None or image.size == 0:
-        raise InputError(
-            f"{name}: the {info.kind.upper()} data is damaged or truncated; export it again",
-            "undecodable_image",
-        )
+        raise damaged
+
+
+PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type
+PNG_STEP = 1 << 20  # decompressed bytes held at a time
+
+
+def _png_pass_bytes(width: int, height: int, bits_per_pixel: int, interlaced: bool) -> list[int]:
+    """Bytes of each (Adam7) pass's rows, each row with its filter byte."""
+    if not interlaced:
+        passes = [(width, height)]
+    else:
+        passes = [
+            (max(0, (width - x0 + dx - 1) // dx), max(0, (height - y0 + dy - 1) // dy))
+            for x0, y0, dx, dy in ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4),
+                                   (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+        ]  # fmt: skip
+    return [h * (1 + (w * bits_per_pixel + 7) // 8) for w, h in passes if w and h]
+
+
+def png_is_complete(data: bytes) -> bool:
+    """Every chunk whole with its CRC, IHDR first and IEND last, and the image data
+    inflating to exactly the rows the header announces (each row's filter byte valid),
+    streamed ``PNG_STEP`` bytes at a time."""
+    if not data.startswith(PNG_MAGIC):
+        return False
+    position, header, inflate, expected, seen, ended = len(PNG_MAGIC), None, None, [], 0, False
+    row_bytes, filter_at = 0, 0
+    while position + 12 <= len(data):
+        length = int.from_bytes(data[position : position + 4], "big")
+        kind = data[position + 4 : position + 8]
+        body = data[position + 8 : position + 8 + length]
+        crc = data[position + 8 + length : position + 12 + length]
+        if len(body) != length or len(crc) != 4:
+            return False
+        if zlib.crc32(kind + body) != int.from_bytes(crc, "big"):
+            return False
+        position += 12 + length
+        if header is None:
+            if kind != b"IHDR" or length != 13:
+                return False
+            width, height = int.from_bytes(body[:4], "big"), int.from_bytes(body[4:8], "big")
+            depth, colour, interlaced = body[8], body[9], body[12]
+            if colour not in PNG_CHANNELS or interlaced not in (0, 1):
+                return False
+            header = (width, height)
+            expected = _png_pass_bytes(width, height, depth * PNG_CHANNELS[colour], interlaced == 1)
+            row_bytes = 0 if interlaced else 1 + (width * depth * PNG_CHANNELS[colour] + 7) // 8
+            inflate = zlib.decompressobj()
+        elif kind == b"IDAT":
+            pending = body
+            while pending:
+                try:
+                    out = inflate.decompress(pending, PNG_STEP)
+                except zlib.error:
+                    return False
+                if row_bytes:  # every row starts with a filter type, 0 to 4
+                    while filter_at < seen + len(out):
+                        if out[filter_at - seen] > 4:
+                            return False
+                        filter_at += row_bytes
+                seen += len(out)
+                if seen > sum(expected):
+                    return False
+                pending = inflate.unconsumed_tail
+        elif kind == b"IEND":
+            ended = True
+            break
+    return ended and inflate is not None and inflate.eof and seen == sum(expected)
 
 
 def finite(values: np.ndarray, where: str, what: str) -> np.ndarray:

@@ -25,10 +25,12 @@ from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import OperationalError as DBOperationalError
 
-from api.core.config import Settings, get_settings
-from api.db import (
+from core import flow
+from core.config import Settings, get_settings
+from core.db import (
     ACTIVE_STATES,
     Job,
+    JobState,
     StageRun,
     VerifyChunk,
     WorkerBeat,
@@ -37,7 +39,6 @@ from api.db import (
     utcnow,
 )
 from pipeline import run as pipeline
-from worker import flow
 from worker.celery_app import celery_app
 from worker.isolate import ChildDied, StageTimeout, Stopped, run_isolated
 
@@ -78,7 +79,7 @@ class StepRun:
                     Job.dispatch_token == self.token,
                     Job.state.in_(ACTIVE_STATES),
                 )
-                .values(state="running", stage=self.stage, phase="executing", touched_at=now)
+                .values(state=JobState.RUNNING, stage=self.stage, phase="executing", touched_at=now)
             ).rowcount
             if claimed != 1:
                 return False
@@ -91,7 +92,11 @@ class StepRun:
     def _still_ours(self) -> bool:
         with session_scope(self.url) as session:
             job = get_job(session, self.job_id)
-            return job is not None and job.generation == self.generation and job.state == "running"
+            return (
+                job is not None
+                and job.generation == self.generation
+                and job.state == JobState.RUNNING
+            )
 
     @contextmanager
     def watch(self) -> Iterator[None]:
@@ -231,7 +236,7 @@ class StepRun:
             if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
                 return
             notify = flow.finish_job(
-                self.settings, session, job, "failed", code, message, self.stage
+                self.settings, session, job, JobState.FAILED, code, message, self.stage
             )
         if notify:
             flow.queue_webhook(self.settings, self.job_id)
@@ -242,7 +247,7 @@ class StepRun:
             job = get_job(session, self.job_id)
             if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
                 return
-            notify = flow.finish_job(self.settings, session, job, "succeeded")
+            notify = flow.finish_job(self.settings, session, job, JobState.SUCCEEDED)
         if notify:
             flow.queue_webhook(self.settings, self.job_id)
 
@@ -426,8 +431,8 @@ def webhook_task(self, job_id: str) -> str:  # noqa: ANN001
     """POST the ended job's record to its webhook, retried with exponential back-off."""
     import httpx
 
-    from api.core.webhooks import webhook_problem
-    from api.schemas import job_view
+    from core.jobs import job_view
+    from core.webhooks import webhook_problem
 
     settings = get_settings()
     url = settings.resolved_database_url

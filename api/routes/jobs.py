@@ -23,18 +23,6 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api import uploads
 from api.auth import Caller
-from api.core.config import Settings
-from api.core.webhooks import webhook_problem
-from api.db import (
-    ACTIVE_STATES,
-    FINAL_STATES,
-    JOB_STATES,
-    Job,
-    VerifyChunk,
-    get_job,
-    read_session,
-    utcnow,
-)
 from api.deps import CallerDep, JobDep, SessionDep, SettingsDep, current_caller
 from api.errors import ApiError, not_found, validation_details, validation_message
 from api.responses import (
@@ -45,10 +33,24 @@ from api.responses import (
     UploadedPano,
     error_responses,
 )
-from api.schemas import IncrementalCreate, RestartBody, job_view
+from api.schemas import IncrementalCreate, RestartBody
+from core import flow
+from core.config import Settings
+from core.db import (
+    ACTIVE_STATES,
+    FINAL_STATES,
+    JOB_STATES,
+    Job,
+    JobState,
+    VerifyChunk,
+    get_job,
+    read_session,
+    utcnow,
+)
+from core.jobs import job_view
+from core.webhooks import webhook_problem
 from pipeline.export import OUTPUT_FILES, WGS84_FILE
 from pipeline.files import atomic_write_bytes
-from worker import flow
 
 if TYPE_CHECKING:  # for annotations only; the routes import it where they run
     from pipeline.run import Workspace
@@ -131,7 +133,7 @@ def check_quota(session: Session, caller: Caller, settings: Settings) -> None:
     active = session.execute(
         select(func.count())
         .select_from(Job)
-        .where(Job.owner == caller.name, Job.state.in_(("uploading", *ACTIVE_STATES)))
+        .where(Job.owner == caller.name, Job.state.in_((JobState.UPLOADING, *ACTIVE_STATES)))
     ).scalar_one()
     if active >= limit:
         raise ApiError(
@@ -288,7 +290,7 @@ async def create_job(
     job = Job(
         id=job_id,
         owner=caller.name,
-        state="queued",
+        state=JobState.QUEUED,
         upload="oneshot",
         options=options,
         webhook=webhook,
@@ -409,7 +411,7 @@ async def _create_incremental(
     job = Job(
         id=job_id,
         owner=caller.name,
-        state="uploading",
+        state=JobState.UPLOADING,
         upload="incremental",
         created_at=utcnow(),
         options=options,
@@ -579,7 +581,7 @@ async def put_pano(
     job: JobDep,
     settings: SettingsDep,
 ) -> JSONResponse:
-    _require_state(job, ("uploading",), "upload to")
+    _require_state(job, (JobState.UPLOADING,), "upload to")
     name = uploads.check_pano_name(filename)
     data = await _read_body(
         request, settings.max_image_bytes, "image_too_large", name, "PANOPLAN_MAX_IMAGE_BYTES"
@@ -640,7 +642,7 @@ async def put_layout(
     job: JobDep,
     settings: SettingsDep,
 ) -> JSONResponse:
-    _require_state(job, ("uploading",), "upload to")
+    _require_state(job, (JobState.UPLOADING,), "upload to")
     uploads.layout_target(filename)
     data = await _read_body(
         request,
@@ -676,7 +678,7 @@ async def put_layout(
     responses=error_responses(404, 409),
 )
 def delete_pano(filename: str, job: JobDep, settings: SettingsDep) -> Response:
-    _require_state(job, ("uploading",), "change the panos of")
+    _require_state(job, (JobState.UPLOADING,), "change the panos of")
     name = uploads.check_pano_name(filename)
     target = flow.job_paths(settings, job.id).tour / "panos" / name
     if not target.is_file():
@@ -732,13 +734,13 @@ def commit_job(
     settings: SettingsDep,
     session: SessionDep,
 ) -> JSONResponse:
-    _require_state(job, ("uploading",), "commit")
+    _require_state(job, (JobState.UPLOADING,), "commit")
     tour = flow.job_paths(settings, job.id).tour
     _check_tour(tour, job.options or {})
     won = session.execute(
         update(Job)
-        .where(Job.id == job.id, Job.state == "uploading")
-        .values(state="queued", committed_at=utcnow(), phase="enqueued", touched_at=utcnow())
+        .where(Job.id == job.id, Job.state == JobState.UPLOADING)
+        .values(state=JobState.QUEUED, committed_at=utcnow(), phase="enqueued", touched_at=utcnow())
     ).rowcount
     session.commit()
     if won != 1:
@@ -760,7 +762,7 @@ def cancel_job(
     settings: SettingsDep,
     session: SessionDep,
 ) -> dict:
-    _require_state(job, ("uploading", *ACTIVE_STATES), "cancel")
+    _require_state(job, (JobState.UPLOADING, *ACTIVE_STATES), "cancel")
     # The generation bump makes the running task's watchdog interrupt it, and every queued
     # message of this job drop itself.
     won = session.execute(
@@ -773,7 +775,13 @@ def cancel_job(
         raise ApiError(409, "wrong_state", "the job changed state meanwhile; look again")
     session.refresh(job)
     notify = flow.finish_job(
-        settings, session, job, "cancelled", "cancelled", "cancelled by the caller", job.stage
+        settings,
+        session,
+        job,
+        JobState.CANCELLED,
+        "cancelled",
+        "cancelled by the caller",
+        job.stage,
     )
     session.commit()
     if notify:
@@ -787,7 +795,7 @@ def _apply_decisions(job: Job, out: Path, workspace: Workspace) -> None:
     from pipeline.export import read_decisions
     from pipeline.run import apply_decisions
 
-    if job.state != "succeeded":
+    if job.state != JobState.SUCCEEDED:
         raise ApiError(
             409,
             "wrong_state",
@@ -840,7 +848,9 @@ def restart_job(
     workspace = Workspace(paths.out)
     if body.apply_decisions:
         _apply_decisions(job, paths.out, workspace)
-    from_scratch = body.from_scratch or (job.state == "succeeded" and not body.apply_decisions)
+    from_scratch = body.from_scratch or (
+        job.state == JobState.SUCCEEDED and not body.apply_decisions
+    )
     if from_scratch:
         workspace.clear()
         for name in (*OUTPUT_FILES, WGS84_FILE):
@@ -850,7 +860,7 @@ def restart_job(
     kept = {s: t for s, t in (job.timings or {}).items() if workspace.done(s)}
     progress = {s: 1.0 for s in kept}
     job.generation += 1
-    job.state = "queued"
+    job.state = JobState.QUEUED
     job.stage = None
     job.error_code = job.error_message = job.error_stage = None
     job.finished_at = job.expires_at = None

@@ -16,16 +16,16 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, ConfigDict
 
-from api.core.config import Settings
-from api.db import Job
 from api.deps import JobDep, SettingsDep
 from api.errors import ApiError
 from api.responses import Alignment, AlignmentPage, ModelLayoutList, error_responses
+from core import flow
+from core.config import Settings
+from core.db import Job, JobState
 from pipeline.bev import hypothesis_preview
 from pipeline.export import WGS84_FILE, review_order
 from pipeline.files import atomic_write_json
 from pipeline.layout_model import LAYOUTS_DIR
-from worker import flow
 
 router = APIRouter(
     prefix="/v1/jobs",
@@ -54,7 +54,7 @@ def result_path(job: Job, settings: Settings, name: str) -> Path:
             f"the job's files were removed at {job.files_removed_at.isoformat()}Z "
             f"after the retention time of {settings.retention_s} s",
         )
-    if job.state != "succeeded":
+    if job.state != JobState.SUCCEEDED:
         raise ApiError(
             409,
             "not_ready",

@@ -12,10 +12,10 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy import func, select, text
 
-from api.db import JOB_STATES, Job, StageRun, WorkerBeat, utcnow
 from api.deps import SessionDep, SettingsDep
 from api.responses import Health
-from worker import flow
+from core import flow
+from core.db import JOB_STATES, Job, StageRun, WorkerBeat, utcnow
 
 log = logging.getLogger("panoplan.api")
 

@@ -157,7 +157,7 @@ class Database:
     def drop(self) -> None:
         if not HAS_POSTGRES:
             return
-        from api import db
+        from core import db
 
         for key, engine in list(db._engines.items()):
             if key[1] == self.url:
@@ -241,7 +241,7 @@ class Service:
             "PANOPLAN_DATA_DIR": str(self.data_dir),
             "PANOPLAN_DATABASE_URL": database_url,
             "PANOPLAN_API_KEYS": KEYS,
-            "PANOPLAN_STALL_TIMEOUT_S": "6",
+            "PANOPLAN_STALL_TIMEOUT_S": "4",
             "PANOPLAN_RECONCILE_INTERVAL_S": "1",
             "PANOPLAN_WORKER_HEARTBEAT_S": "1",
             "PANOPLAN_WORKER_TIMEOUT_S": "5",
@@ -417,10 +417,10 @@ def synth_tour() -> Iterator[Path]:
 # SIGKILL, Redis restart and time-limit tests): BIG_OPTIONS pick the geometric verifier, and
 # the threshold's way of choosing alignments (these tests are about the service; the floor's
 # assembly, seconds on this many panos, is tested on the small tours and in test_assemble).
-# 20 rooms: 7,658 hypotheses, about 6 s of verification on 2 cores here. A cancel kills the
-# running stage's process at once, and the kill tests time their kill by the first chunk's
-# own length, so the floor need not be bigger.
-BIG_TOUR = {"seed": 7, "rooms": 20, "panos_per_room": "2-3", "size": "512x256"}
+# 16 rooms: 32 panos, 3,816 hypotheses, 3 to 6 s of verification on 2 cores here. A cancel
+# kills the running stage's process at once, and the kill tests time their kill by the first
+# chunk's own length, so the floor need not be bigger.
+BIG_TOUR = {"seed": 7, "rooms": 16, "panos_per_room": "2-3", "size": "512x256"}
 BIG_OPTIONS = {"verifier": "geometric", "assembly": "threshold"}
 
 

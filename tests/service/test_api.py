@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from api.core.config import Settings
-from api.db import Job, session_scope, utcnow
 from api.main import create_app
+from core import flow
+from core.config import Settings
+from core.db import Job, session_scope, utcnow
 from tests.service.conftest import (
     KEY_A,
     KEY_ADMIN,
@@ -31,7 +32,6 @@ from tests.service.conftest import (
     png_bytes,
     tour_files,
 )
-from worker import flow
 
 
 @pytest.fixture

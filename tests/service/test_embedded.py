@@ -41,7 +41,7 @@ def serve_env(data_dir: Path, **extra: str) -> dict[str, str]:
     env.update(
         OMP_NUM_THREADS="1",
         PYTHONPATH=str(ROOT),
-        PANOPLAN_STALL_TIMEOUT_S="6",
+        PANOPLAN_STALL_TIMEOUT_S="4",
         PANOPLAN_RECONCILE_INTERVAL_S="1",
         PANOPLAN_WORKER_HEARTBEAT_S="1",
         PANOPLAN_WORKER_TIMEOUT_S="5",

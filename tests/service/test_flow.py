@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from api.core.config import Settings
-from api.db import Job, VerifyChunk, session_scope, utcnow
+from core import flow
+from core.config import Settings
+from core.db import Job, VerifyChunk, session_scope, utcnow
 from tests.service.conftest import KEYS, Database, make_tour
-from worker import flow
 
 
 @pytest.fixture

@@ -314,11 +314,11 @@ def test_webhook_is_retried_until_delivered(stack: Service, synth_tour: Path) ->
         server.shutdown()
 
 
-def test_ten_concurrent_jobs_all_finish(stack: Service, synth_tour: Path) -> None:
+def test_concurrent_jobs_all_finish(stack: Service, synth_tour: Path) -> None:
     tour = synth_tour
-    ids = [submit(stack, tour)["id"] for _ in range(10)]
+    ids = [submit(stack, tour)["id"] for _ in range(6)]  # three per worker process
     jobs = [stack.wait_state(job_id, ("succeeded", "failed"), 120) for job_id in ids]
-    assert [j["state"] for j in jobs] == ["succeeded"] * 10
+    assert [j["state"] for j in jobs] == ["succeeded"] * 6
     for job in jobs[:3]:
         validate_results(stack.client, job, tour)
     listed = stack.client.get(

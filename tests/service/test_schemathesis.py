@@ -13,8 +13,8 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis import checks
 
-from api.core.config import Settings
 from api.main import create_app
+from core.config import Settings
 from tests.service.conftest import KEYS, auth
 
 EXAMPLES_PER_OPERATION = 20

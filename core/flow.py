@@ -21,8 +21,18 @@ from pathlib import Path
 
 from sqlalchemy import func, select, update
 
-from api.core.config import Settings
-from api.db import ACTIVE_STATES, Job, VerifyChunk, WorkerBeat, get_job, session_scope, utcnow
+from core.config import Settings
+from core.db import (
+    ACTIVE_STATES,
+    Job,
+    JobState,
+    VerifyChunk,
+    WorkerBeat,
+    get_job,
+    session_scope,
+    utcnow,
+)
+from core.queue import ensure_broker_dirs, make_celery
 from pipeline.run import STAGE_WEIGHTS, STAGES, Workspace
 
 log = logging.getLogger("panoplan.worker")
@@ -105,10 +115,8 @@ def remove_job_files(settings: Settings, job_id: str) -> None:
 _apps: dict[tuple[str, str], object] = {}
 
 
-def _celery(settings: Settings):  # noqa: ANN202 - a Celery app; imported late (the API imports us)
+def _celery(settings: Settings):  # noqa: ANN202 - a Celery app
     """A Celery app for publishing with these settings (the API may hold several in tests)."""
-    from worker.celery_app import ensure_broker_dirs, make_celery
-
     ensure_broker_dirs(settings)
     key = (settings.resolved_broker_url, str(settings.broker_dir))
     if key not in _apps:
@@ -147,7 +155,7 @@ def dispatch(settings: Settings, job_id: str, generation: int | None = None) -> 
         gen = job.generation
         if stage is None:
             # Everything is on disk already (a stage finished just before a crash).
-            notify = finish_job(settings, session, job, "succeeded")
+            notify = finish_job(settings, session, job, JobState.SUCCEEDED)
             stage = "finished"
         if stage == "verify" and job.verify_chunks:
             n = job.verify_chunks
@@ -283,7 +291,7 @@ def finish_job(
     job.finished_at = now
     job.expires_at = now + dt.timedelta(seconds=settings.retention_s)
     job.phase = None
-    if state == "succeeded":
+    if state == JobState.SUCCEEDED:
         job.progress = 1.0
         job.stage = None
     else:
@@ -331,7 +339,7 @@ def _give_up(settings: Settings, job_id: str) -> bool:
             settings,
             session,
             job,
-            "failed",
+            JobState.FAILED,
             "stage_lost",
             f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its worker died "
             "or it ran past the hard time limit, PANOPLAN_STAGE_HARD_TIME_LIMIT_S); "
