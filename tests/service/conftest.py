@@ -552,3 +552,25 @@ def validate_results(client: httpx.Client, job: dict, tour: Path, key: str = KEY
         finally:
             drop_dir(folder)
     return {"geojson": collection, "alignments": alignments, "report": report.json()}
+
+
+@pytest.fixture(scope="session")
+def stack() -> Iterator[Service]:
+    """uvicorn, two worker processes, a private Redis and a database, shared by the
+    integration and workbench tests that do not crash anything (starting processes is the
+    slow part)."""
+    folder = private_dir("stack")
+    database = Database(folder)
+    redis = RedisServer(folder)
+    redis.start()
+    service = Service(folder / "svc", redis.url, database.url)
+    try:
+        service.start_api()
+        service.start_worker(concurrency=2)
+        service.wait_ready(60)
+        yield service
+    finally:
+        service.stop()
+        redis.stop()
+        database.drop()
+        drop_dir(folder)

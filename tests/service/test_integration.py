@@ -1,6 +1,6 @@
 """The service over real HTTP: uvicorn on loopback, Celery worker processes, a real Redis.
 
-The stack of the first tests is shared by the module (starting processes is the
+The stack of the first tests is shared by the session (``conftest.stack``; starting processes is the
 slow part); the crash tests (SIGKILL'd worker, Redis restart) get their own.
 """
 
@@ -29,34 +29,13 @@ from tests.service.conftest import (
     Service,
     auth,
     decode_png,
-    drop_dir,
     jpeg_bytes,
     kill_inside_a_later_chunk,
-    private_dir,
     tour_files,
     validate_results,
 )
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture(scope="module")
-def stack() -> Iterator[Service]:
-    folder = private_dir("stack")
-    database = Database(folder)
-    redis = RedisServer(folder)
-    redis.start()
-    service = Service(folder / "svc", redis.url, database.url)
-    try:
-        service.start_api()
-        service.start_worker(concurrency=2)
-        service.wait_ready(60)
-        yield service
-    finally:
-        service.stop()
-        redis.stop()
-        database.drop()
-        drop_dir(folder)
 
 
 def submit(

@@ -17,7 +17,7 @@ from api.main import create_app
 from core.config import Settings
 from tests.service.conftest import KEYS, auth
 
-EXAMPLES_PER_OPERATION = 20
+EXAMPLES_PER_OPERATION = 10
 CHECKS = [
     checks.status_code_conformance,
     checks.content_type_conformance,

@@ -10,19 +10,14 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.service.conftest import (
     KEY_A,
-    Database,
-    RedisServer,
     Service,
     auth,
-    drop_dir,
-    private_dir,
     tour_files,
 )
 
@@ -42,25 +37,6 @@ def _browser_or_skip():  # noqa: ANN202
             pytest.fail(f"the workbench test needs playwright and Chromium at {CHROMIUM}")
         pytest.skip("playwright or chromium missing (apt-get install chromium)")
     return sync_playwright
-
-
-@pytest.fixture(scope="module")
-def stack() -> Iterator[Service]:
-    folder = private_dir("workbench")
-    database = Database(folder)
-    redis = RedisServer(folder)
-    redis.start()
-    service = Service(folder / "svc", redis.url, database.url)
-    try:
-        service.start_api()
-        service.start_worker(concurrency=1)
-        service.wait_ready(60)
-        yield service
-    finally:
-        service.stop()
-        redis.stop()
-        database.drop()
-        drop_dir(folder)
 
 
 def _shot(page, name: str) -> None:  # noqa: ANN001
