@@ -12,9 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,25 +22,11 @@ from pathlib import Path
 
 import httpx
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from embedded_serve import start_serve, stop_serve, tour_files  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 FINAL = ("succeeded", "failed", "cancelled")
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
-def tour_files(tour: Path) -> list[tuple[str, tuple[str, bytes, str]]]:
-    files = [
-        ("panos", (p.name, p.read_bytes(), "image/jpeg"))
-        for p in sorted((tour / "panos").iterdir())
-    ]
-    files.append(
-        ("layouts", ("zind_data.json", (tour / "zind_data.json").read_bytes(), "application/json"))
-    )
-    return files
 
 
 def main() -> int:
@@ -59,28 +42,8 @@ def main() -> int:
              "--panos-per-room", "1-2", "--size", "512x256", "--out", str(tour)],
             cwd=ROOT, check=True, capture_output=True,
         )  # fmt: skip
-        port = free_port()
-        env = {
-            **os.environ,
-            "PANOPLAN_DATA_DIR": str(Path(scratch) / "data"),
-            "OMP_NUM_THREADS": "1",
-        }
-        env.pop("PANOPLAN_DATABASE_URL", None)
-        env.pop("PANOPLAN_BROKER_URL", None)
-        serve = subprocess.Popen(
-            [sys.executable, "-m", "pipeline.cli", "serve", "--port", str(port), "--concurrency", "1"],
-            cwd=ROOT, env=env, stdout=(args.out / "serve.log").open("wb"), stderr=subprocess.STDOUT,
-        )  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
+        serve, base = start_serve(Path(scratch) / "data", args.out / "serve.log")
         try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                try:
-                    if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.2)
             files = tour_files(tour)
             health: list[float] = []
             done = threading.Event()
@@ -118,8 +81,7 @@ def main() -> int:
             done.set()
             watcher.join()
         finally:
-            serve.send_signal(signal.SIGTERM)
-            serve.wait(timeout=30)
+            stop_serve(serve)
     codes = [code for code, _, _ in answers]
     result = {
         "clients": args.clients,

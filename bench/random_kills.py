@@ -26,7 +26,7 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from concurrent_uploads import free_port, tour_files  # noqa: E402
+from embedded_serve import start_serve, stop_serve, tour_files  # noqa: E402
 
 from pipeline.contract import ContractError, validate_outputs  # noqa: E402
 from pipeline.export import OUTPUT_FILES  # noqa: E402
@@ -57,33 +57,18 @@ def main() -> int:
              "--out", str(tour)],
             cwd=ROOT, check=True, capture_output=True,
         )  # fmt: skip
-        env = {k: v for k, v in os.environ.items() if not k.startswith("PANOPLAN_")}
-        env.update(
-            PANOPLAN_DATA_DIR=str(Path(scratch) / "data"),
-            OMP_NUM_THREADS="1",
+        serve, base = start_serve(
+            Path(scratch) / "data",
+            args.out / "serve.log",
             PANOPLAN_STALL_TIMEOUT_S="6",
             PANOPLAN_RECONCILE_INTERVAL_S="1",
             PANOPLAN_WORKER_HEARTBEAT_S="1",
             PANOPLAN_WORKER_TIMEOUT_S="5",
             PANOPLAN_TOUCH_INTERVAL_S="0.5",
         )
-        port = free_port()
-        serve = subprocess.Popen(
-            [sys.executable, "-m", "pipeline.cli", "serve", "--port", str(port), "--concurrency", "1"],
-            cwd=ROOT, env=env, stdout=(args.out / "serve.log").open("wb"), stderr=subprocess.STDOUT,
-        )  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
         trials = []
         try:
             with httpx.Client(base_url=base, timeout=60) as client:
-                deadline = time.monotonic() + 60
-                while time.monotonic() < deadline:
-                    try:
-                        if client.get("/readyz").status_code == 200:
-                            break
-                    except httpx.HTTPError:
-                        pass
-                    time.sleep(0.2)
                 # one job without a kill: how long a job takes here
                 started = time.monotonic()
                 job = client.post(
@@ -128,8 +113,7 @@ def main() -> int:
                     print(json.dumps(trials[-1]))
                 jobs = client.get("/v1/jobs", params={"limit": 500}).json()["jobs"]
         finally:
-            serve.send_signal(signal.SIGTERM)
-            serve.wait(timeout=30)
+            stop_serve(serve)
     submitted = args.trials + 1
     result = {
         "trials": args.trials,

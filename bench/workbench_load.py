@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -29,7 +27,7 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from concurrent_uploads import free_port, tour_files  # noqa: E402
+from embedded_serve import start_serve, stop_serve, tour_files  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
@@ -60,29 +58,9 @@ def main() -> int:
                  "--zind-like", "--layout-noise", "0", "--out", str(args.tour)],
                 cwd=ROOT, check=True, capture_output=True,
             )  # fmt: skip
-        port = free_port()
-        env = {
-            **os.environ,
-            "PANOPLAN_DATA_DIR": str(Path(scratch) / "data"),
-            "OMP_NUM_THREADS": "1",
-        }
-        env.pop("PANOPLAN_DATABASE_URL", None)
-        env.pop("PANOPLAN_BROKER_URL", None)
-        serve = subprocess.Popen(
-            [sys.executable, "-m", "pipeline.cli", "serve", "--port", str(port), "--concurrency", "1"],
-            cwd=ROOT, env=env, stdout=(args.out / "serve.log").open("wb"), stderr=subprocess.STDOUT,
-        )  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
+        serve, base = start_serve(Path(scratch) / "data", args.out / "serve.log")
         try:
             with httpx.Client(base_url=base, timeout=120) as client:
-                deadline = time.monotonic() + 60
-                while time.monotonic() < deadline:
-                    try:
-                        if client.get("/readyz").status_code == 200:
-                            break
-                    except httpx.HTTPError:
-                        pass
-                    time.sleep(0.2)
                 answer = client.post(
                     "/v1/jobs",
                     files=tour_files(args.tour),
@@ -127,8 +105,7 @@ def main() -> int:
                     context.close()
                 browser.close()
         finally:
-            serve.send_signal(signal.SIGTERM)
-            serve.wait(timeout=30)
+            stop_serve(serve)
     result = {
         "alignments": total,
         "loads": len(seconds),
