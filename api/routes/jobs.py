@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import base64
 import json
 import os
@@ -50,7 +49,7 @@ from core.db import (
 from core.jobs import job_view
 from core.webhooks import webhook_problem
 from pipeline.export import OUTPUT_FILES, WGS84_FILE
-from pipeline.files import atomic_write_bytes
+from pipeline.files import atomic_write_bytes, file_lock
 
 if TYPE_CHECKING:  # for annotations only; the routes import it where they run
     from pipeline.run import Workspace
@@ -523,12 +522,58 @@ def _require_state(job: Job, allowed: tuple[str, ...], action: str) -> None:
         )
 
 
-# Per-job locks: concurrent PUTs to one job must not both pass the count and size limits.
-_job_locks: dict[str, asyncio.Lock] = {}
+# Concurrent PUTs to one job, in one API process or several, must not both pass the count
+# and size limits: each checks and writes under the job's upload lock file.
+def _store_pano(
+    settings: Settings, job_id: str, tour: Path, name: str, target: Path, data: bytes, digest: str
+) -> bool:
+    """Check the job's limits and store one pano under the job's upload lock (held across
+    API processes); whether it replaced one of the same name."""
+    with file_lock(flow.job_paths(settings, job_id).root / "upload.lock"):
+        present = [p.name for p in (tour / "panos").glob("*") if not p.name.startswith(".")]
+        replacing = name in present
+        stem = name.rsplit(".", 1)[0]
+        clash = [p for p in present if p != name and p.rsplit(".", 1)[0] == stem]
+        if clash:
+            raise ApiError(
+                409,
+                "duplicate_pano",
+                f"{name}: {clash[0]} has the same stem; delete it first or use another name",
+            )
+        if not replacing and len(present) + 1 > settings.max_panos:
+            raise uploads.too_many_panos(settings, len(present) + 1)
+        old = target.stat().st_size if replacing else 0
+        total = _tour_bytes(tour) - old + len(data)
+        if total > settings.max_upload_bytes:
+            raise ApiError(
+                413,
+                "upload_too_large",
+                f"with {name} the job holds {total} bytes, over the limit of "
+                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
+            )
+        uploads.check_free_space(settings, len(data))
+        atomic_write_bytes(target, data)
+        uploads.remember_sha256(target, digest)
+    return replacing
 
 
-def _lock(job_id: str) -> asyncio.Lock:
-    return _job_locks.setdefault(job_id, asyncio.Lock())
+def _store_layout(
+    settings: Settings, job_id: str, tour: Path, filename: str, target: Path, data: bytes
+) -> bool:
+    """:func:`_store_pano` for a layout file."""
+    with file_lock(flow.job_paths(settings, job_id).root / "upload.lock"):
+        replacing = target.is_file()
+        total = _tour_bytes(tour) - (target.stat().st_size if replacing else 0) + len(data)
+        if total > settings.max_upload_bytes:
+            raise ApiError(
+                413,
+                "upload_too_large",
+                f"with {filename} the job holds {total} bytes, over the limit of "
+                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
+            )
+        uploads.check_free_space(settings, len(data))
+        atomic_write_bytes(target, data)
+    return replacing
 
 
 async def _read_body(request: Request, limit: int, code: str, what: str, setting: str) -> bytes:
@@ -590,31 +635,9 @@ async def put_pano(
     info = await run_in_threadpool(uploads.check_image, data, name, settings)
     tour = flow.job_paths(settings, job.id).tour
     target = tour / "panos" / name
-    async with _lock(job.id):
-        present = [p.name for p in (tour / "panos").glob("*") if not p.name.startswith(".")]
-        replacing = name in present
-        stem = name.rsplit(".", 1)[0]
-        clash = [p for p in present if p != name and p.rsplit(".", 1)[0] == stem]
-        if clash:
-            raise ApiError(
-                409,
-                "duplicate_pano",
-                f"{name}: {clash[0]} has the same stem; delete it first or use another name",
-            )
-        if not replacing and len(present) + 1 > settings.max_panos:
-            raise uploads.too_many_panos(settings, len(present) + 1)
-        old = target.stat().st_size if replacing else 0
-        total = _tour_bytes(tour) - old + len(data)
-        if total > settings.max_upload_bytes:
-            raise ApiError(
-                413,
-                "upload_too_large",
-                f"with {name} the job holds {total} bytes, over the limit of "
-                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
-            )
-        uploads.check_free_space(settings, len(data))
-        await run_in_threadpool(atomic_write_bytes, target, data)
-        uploads.remember_sha256(target, digest)
+    replacing = await run_in_threadpool(
+        _store_pano, settings, job.id, tour, name, target, data, digest
+    )
     body = {
         "name": name,
         "bytes": len(data),
@@ -655,18 +678,9 @@ async def put_layout(
     relative = uploads.check_layout(data, filename, settings)
     tour = flow.job_paths(settings, job.id).tour
     target = tour / relative
-    async with _lock(job.id):
-        replacing = target.is_file()
-        total = _tour_bytes(tour) - (target.stat().st_size if replacing else 0) + len(data)
-        if total > settings.max_upload_bytes:
-            raise ApiError(
-                413,
-                "upload_too_large",
-                f"with {filename} the job holds {total} bytes, over the limit of "
-                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
-            )
-        uploads.check_free_space(settings, len(data))
-        await run_in_threadpool(atomic_write_bytes, target, data)
+    replacing = await run_in_threadpool(
+        _store_layout, settings, job.id, tour, filename, target, data
+    )
     body = {"name": filename, "path": relative, "bytes": len(data), "sha256": digest}
     return JSONResponse(body, status_code=200 if replacing else 201)
 
@@ -746,7 +760,6 @@ def commit_job(
     if won != 1:
         raise ApiError(409, "wrong_state", "the job was committed already")
     flow.dispatch(settings, job.id)
-    _job_locks.pop(job.id, None)
     session.refresh(job)
     return _accepted(job, settings, 202)
 

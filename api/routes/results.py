@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import base64
-import fcntl
 import json
 from collections.abc import Mapping
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -24,7 +22,7 @@ from core.config import Settings
 from core.db import Job, JobState
 from pipeline.bev import hypothesis_preview
 from pipeline.export import WGS84_FILE, review_order
-from pipeline.files import atomic_write_json
+from pipeline.files import atomic_write_json, file_lock
 from pipeline.layout_model import LAYOUTS_DIR
 
 router = APIRouter(
@@ -282,17 +280,6 @@ class Decision(BaseModel):
     decision: Literal["accept", "reject"] | None
 
 
-@contextmanager
-def _file_lock(path: Path):  # noqa: ANN202
-    """One writer at a time across API processes (read-modify-write of alignments.json)."""
-    with open(path.with_name(f".{path.name}.lock"), "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 @router.patch(
     "/{job_id}/alignments/{aid}",
     summary="Record an annotator's accept / reject",
@@ -303,7 +290,7 @@ def decide_alignment(
     aid: str, body: Decision, job: JobDep, settings: SettingsDep
 ) -> dict[str, Any]:
     path = result_path(job, settings, "alignments.json")
-    with _file_lock(path):
+    with file_lock(path.with_name(f".{path.name}.lock")):
         items = json.loads(path.read_text())
         match = next((a for a in items if str(a.get("id")) == aid), None)
         if match is None:

@@ -214,17 +214,21 @@ def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
     before.check(moving=("bev",))
     assert len({p for p in before.overall if 0 < p < 1}) >= 5, before.overall
     log = stack.logs / "worker0.log"
-    cancelled_before = log.read_text().count("'cancelled'")
+
+    def stopped_tasks() -> int:  # tasks that ended cancelled, or that found the job cancelled
+        text = log.read_text()
+        return text.count("'cancelled'") + text.count("'dropped'")
+
+    cancelled_before = stopped_tasks()
     started = time.monotonic()
     answer = stack.client.post(f"/v1/jobs/{job['id']}/cancel", headers=auth())
     assert answer.status_code == 200 and answer.json()["state"] == "cancelled"
     assert answer.json()["stages"]["verify"]["progress"] < 1.0
     work = stack.data_dir / "jobs" / job["id"] / "out" / ".work"
     # The running verification chunks stop within a second or two (the watchdog polls every
-    # 0.5 s), long before the seconds of real verification left would have ended.
-    while (
-        log.read_text().count("'cancelled'") == cancelled_before and time.monotonic() - started < 10
-    ):
+    # 0.5 s, then the chunk's process is killed) and chunks that start later drop themselves,
+    # long before the seconds of real verification left would have ended.
+    while stopped_tasks() == cancelled_before and time.monotonic() - started < 10:
         time.sleep(0.1)
     assert time.monotonic() - started < 3.0, "the running stage was not stopped promptly"
     time.sleep(5.0)  # past the time the whole verification would have needed here
