@@ -28,6 +28,7 @@ DATA_DIR = Path(tempfile.mkdtemp(prefix="panoplan-schemathesis-"))
 APP = create_app(Settings(data_dir=DATA_DIR / "data", api_keys=KEYS))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 CASES = {"count": 0}
+pytestmark = pytest.mark.integration  # hundreds of requests: not part of the fast unit subset
 
 
 @pytest.fixture(scope="module", autouse=True)
