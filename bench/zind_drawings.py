@@ -36,7 +36,7 @@ RUNS = {
 
 def wall_figures(out_dir: Path) -> dict:
     features = json.loads((out_dir / "floorplan.geojson").read_text())["features"]
-    shapes = [drawing.drawn_room_shape(type("R", (), {"shape": shape(f["geometry"])})())
+    shapes = [drawing.drawn_room_shape(shape(f["geometry"]))
               for f in features if f["properties"]["kind"] == "room"]  # fmt: skip
     angles, lengths = drawing.wall_directions(shapes)
     deviation = np.rad2deg(np.abs((angles + np.pi / 4) % (np.pi / 2) - np.pi / 4))

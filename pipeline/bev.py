@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import tempfile
 import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -30,6 +28,7 @@ import numpy as np
 
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout, Tour, TourError
+from pipeline.files import atomic_writer
 from pipeline.tour import read_image
 
 EXTENT_M = 10.0
@@ -268,8 +267,6 @@ BEV_PLANES = ("floor", "floor_mask", "ceiling", "ceiling_mask")
 
 def save_bevs(path: Path, bevs: dict[str, PanoBEV]) -> None:
     """Write every pano's BEV to one archive, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     meta = {
         "format": BEV_FORMAT,
         "version": BEV_FORMAT_VERSION,
@@ -277,23 +274,13 @@ def save_bevs(path: Path, bevs: dict[str, PanoBEV]) -> None:
             p: {"resolution_m": b.resolution_m, "extent_m": b.extent_m} for p, b in bevs.items()
         },
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            with zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
-                archive.writestr("meta.json", json.dumps(meta))
-                for pano_id, view in bevs.items():
-                    for plane in BEV_PLANES:
-                        with archive.open(f"{pano_id}/{plane}.npy", "w", force_zip64=True) as out:
-                            np.lib.format.write_array(
-                                out, np.ascontiguousarray(getattr(view, plane))
-                            )
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_writer(path) as handle:
+        with zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+            archive.writestr("meta.json", json.dumps(meta))
+            for pano_id, view in bevs.items():
+                for plane in BEV_PLANES:
+                    with archive.open(f"{pano_id}/{plane}.npy", "w", force_zip64=True) as out:
+                        np.lib.format.write_array(out, np.ascontiguousarray(getattr(view, plane)))
 
 
 class BevArchive(Mapping[str, PanoBEV]):

@@ -277,8 +277,9 @@ def _areal(geometry: BaseGeometry) -> BaseGeometry:
     return shapely.union_all(parts) if parts else Polygon()
 
 
-def drawn_room_shape(room: Room) -> BaseGeometry:
-    return _areal(shapely.make_valid(room.shape.simplify(SIMPLIFY_M)))
+def drawn_room_shape(shape: BaseGeometry) -> BaseGeometry:
+    """A room's outline as drawn: simplified by ``SIMPLIFY_M``, valid, areal."""
+    return _areal(shapely.make_valid(shape.simplify(SIMPLIFY_M)))
 
 
 def _cut(opening: Opening) -> Polygon:
@@ -423,7 +424,7 @@ def plan_sheet(
     parts = []
     for component in range(len(poses.components)):
         rooms = [r for r in floorplan.rooms if r.component == component]
-        shapes = {r.room: drawn_room_shape(r) for r in rooms}
+        shapes = {r.room: drawn_room_shape(r.shape) for r in rooms}
         shapes = {k: s for k, s in shapes.items() if not s.is_empty}
         own = [o for o in openings if o.component == component]
         walls = wall_band(list(shapes.values()), own)
@@ -681,7 +682,8 @@ def floorplan_dxf(
         x0, _, x1, _ = shapely.union_all([r.shape for r in rooms]).bounds
         shift = np.array([offset_x - x0, 0.0])
         offset_x += (x1 - x0) + 2.0 + 2 * WALL_M
-        for room in rooms:
+        drawn_shapes = [drawn_room_shape(r.shape) for r in rooms]
+        for room, drawn in zip(rooms, drawn_shapes, strict=True):
             for rings in _rings(room.shape):
                 for index, ring in enumerate(rings):
                     line = msp.add_lwpolyline(
@@ -690,7 +692,6 @@ def floorplan_dxf(
                     line.set_xdata(
                         DXF_APP, [(1070, room.room), (1070, component), (1070, int(index > 0))]
                     )
-            drawn = drawn_room_shape(room)
             if drawn.is_empty:
                 continue
             at = _label_point(drawn) + shift
@@ -700,7 +701,7 @@ def floorplan_dxf(
             msp.add_mtext(text, dxfattribs={"layer": "LABELS", "char_height": 0.18}).set_location(
                 tuple(at), attachment_point=5
             )
-        walls = wall_band([drawn_room_shape(r) for r in rooms], own)
+        walls = wall_band(drawn_shapes, own)
         for rings in _rings(walls):
             hatch = msp.add_hatch(color=7, dxfattribs={"layer": "WALLS"})
             for index, ring in enumerate(rings):

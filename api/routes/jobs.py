@@ -524,6 +524,24 @@ def _require_state(job: Job, allowed: tuple[str, ...], action: str) -> None:
 
 # Concurrent PUTs to one job, in one API process or several, must not both pass the count
 # and size limits: each checks and writes under the job's upload lock file.
+def _write_within_limits(
+    settings: Settings, tour: Path, name: str, target: Path, data: bytes
+) -> None:
+    """Write ``data`` as ``target`` (replacing it) unless the job would then hold more than
+    the upload limit or the disk would keep less than its free-space margin."""
+    old = target.stat().st_size if target.is_file() else 0
+    total = _tour_bytes(tour) - old + len(data)
+    if total > settings.max_upload_bytes:
+        raise ApiError(
+            413,
+            "upload_too_large",
+            f"with {name} the job holds {total} bytes, over the limit of "
+            f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
+        )
+    uploads.check_free_space(settings, len(data))
+    atomic_write_bytes(target, data)
+
+
 def _store_pano(
     settings: Settings, job_id: str, tour: Path, name: str, target: Path, data: bytes, digest: str
 ) -> bool:
@@ -542,17 +560,7 @@ def _store_pano(
             )
         if not replacing and len(present) + 1 > settings.max_panos:
             raise uploads.too_many_panos(settings, len(present) + 1)
-        old = target.stat().st_size if replacing else 0
-        total = _tour_bytes(tour) - old + len(data)
-        if total > settings.max_upload_bytes:
-            raise ApiError(
-                413,
-                "upload_too_large",
-                f"with {name} the job holds {total} bytes, over the limit of "
-                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
-            )
-        uploads.check_free_space(settings, len(data))
-        atomic_write_bytes(target, data)
+        _write_within_limits(settings, tour, name, target, data)
         uploads.remember_sha256(target, digest)
     return replacing
 
@@ -563,16 +571,7 @@ def _store_layout(
     """:func:`_store_pano` for a layout file."""
     with file_lock(flow.job_paths(settings, job_id).root / "upload.lock"):
         replacing = target.is_file()
-        total = _tour_bytes(tour) - (target.stat().st_size if replacing else 0) + len(data)
-        if total > settings.max_upload_bytes:
-            raise ApiError(
-                413,
-                "upload_too_large",
-                f"with {filename} the job holds {total} bytes, over the limit of "
-                f"{settings.max_upload_bytes} (PANOPLAN_MAX_UPLOAD_BYTES)",
-            )
-        uploads.check_free_space(settings, len(data))
-        atomic_write_bytes(target, data)
+        _write_within_limits(settings, tour, filename, target, data)
     return replacing
 
 
