@@ -6,9 +6,9 @@ import datetime as dt
 import shutil
 import time
 
-from sqlalchemy import select, update
+from sqlalchemy import select
 
-from core import flow
+from core import flow, transitions
 from core.config import Settings
 from core.db import Job, JobState, session_scope, utcnow
 
@@ -33,30 +33,18 @@ def expire_abandoned_uploads(settings: Settings) -> list[str]:
     expired, notify = [], []
     with session_scope(settings.resolved_database_url) as session:
         stale = session.execute(
-            select(Job).where(Job.state == JobState.UPLOADING, Job.created_at <= cutoff)
-        ).scalars()
-        for job in stale.all():
-            won = session.execute(
-                update(Job)
-                .where(
-                    Job.id == job.id,
-                    Job.state == JobState.UPLOADING,
-                    Job.generation == job.generation,
-                )
-                .values(generation=Job.generation + 1)
-            ).rowcount
-            if won != 1:
-                continue
-            session.refresh(job)
-            message = (
-                f"the upload was not committed within {settings.upload_ttl_s} s "
-                "(PANOPLAN_UPLOAD_TTL_S); its files were removed: create the job again"
+            select(Job.id, Job.generation).where(
+                Job.state == JobState.UPLOADING, Job.created_at <= cutoff
             )
-            if flow.finish_job(settings, session, job, JobState.FAILED, "upload_expired", message):
-                notify.append(job.id)
-            flow.remove_job_files(settings, job.id)
-            job.files_removed_at = now
-            expired.append(job.id)
+        )
+        for job_id, generation in stale.all():
+            moved = transitions.expire_upload(session, settings, job_id, generation)
+            if not moved.won:
+                continue
+            if moved.notify:
+                notify.append(job_id)
+            flow.remove_job_files(settings, job_id)
+            expired.append(job_id)
     for job_id in notify:  # after the commit: the webhook reads the record
         flow.queue_webhook(settings, job_id)
     return expired

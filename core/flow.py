@@ -21,6 +21,7 @@ from pathlib import Path
 
 from sqlalchemy import func, select, update
 
+from core import transitions
 from core.config import Settings
 from core.db import (
     ACTIVE_STATES,
@@ -155,7 +156,9 @@ def dispatch(settings: Settings, job_id: str, generation: int | None = None) -> 
         gen = job.generation
         if stage is None:
             # Everything is on disk already (a stage finished just before a crash).
-            notify = finish_job(settings, session, job, JobState.SUCCEEDED)
+            notify = transitions.finish(
+                session, settings, job_id, JobState.SUCCEEDED, generation=gen
+            ).notify
             stage = "finished"
         if stage == "verify" and job.verify_chunks:
             n = job.verify_chunks
@@ -276,34 +279,6 @@ def chunk_seconds(settings: Settings, job_id: str, generation: int) -> tuple[flo
     return float(total), max(0.0, wall)
 
 
-def finish_job(
-    settings: Settings,
-    session,  # noqa: ANN001 - a Session already inside a transaction
-    job: Job,
-    state: str,
-    code: str | None = None,
-    message: str | None = None,
-    stage: str | None = None,
-) -> bool:
-    """Mark the job ended; returns whether its webhook must be queued (after the commit)."""
-    now = utcnow()
-    job.state = state
-    job.finished_at = now
-    job.expires_at = now + dt.timedelta(seconds=settings.retention_s)
-    job.phase = None
-    if state == JobState.SUCCEEDED:
-        job.progress = 1.0
-        job.stage = None
-    else:
-        job.error_code = code
-        job.error_message = message
-        job.error_stage = stage
-    if job.webhook and not job.webhook_sent:
-        job.webhook_sent = True
-        return True
-    return False
-
-
 def queue_webhook(settings: Settings, job_id: str) -> None:
     try:
         _celery(settings).send_task("panoplan.webhook", args=[job_id])
@@ -335,17 +310,18 @@ def _give_up(settings: Settings, job_id: str) -> bool:
             return True
         if job.redispatches <= settings.max_redispatches:
             return False
-        notify = finish_job(
-            settings,
+        notify = transitions.finish(
             session,
-            job,
+            settings,
+            job_id,
             JobState.FAILED,
-            "stage_lost",
-            f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its worker died "
+            generation=job.generation,
+            code="stage_lost",
+            message=f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its worker died "
             "or it ran past the hard time limit, PANOPLAN_STAGE_HARD_TIME_LIMIT_S); "
             "restart the job once the cause is fixed",
-            job.stage,
-        )
+            stage=job.stage,
+        ).notify
     if notify:
         queue_webhook(settings, job_id)
     return True

@@ -5,17 +5,14 @@ outputs it reads, what its count counts, its share of a run's time (for progress
 whether an annotator's decisions make it run again. The CLI runs :func:`reconstruct`; the
 Celery worker runs :func:`run_stage` one stage at a time (and :func:`verify_chunk` /
 :func:`join_verify` to fan the verification out). A stage's output is written atomically
-to ``OUT_DIR/.work/<stage>.pkl`` (compressed, behind a :data:`STATE_HEADER` naming its
-format's version; the BEV views to ``bev.npz``, read per pano), so an interrupted job
-resumes at the first unfinished stage. Big arrays
-stay on disk, never in a broker message.
+to ``OUT_DIR/.work/<stage>.npz``, a versioned zip of JSON and arrays (:mod:`pipeline.state`;
+the BEV views in an archive of their own, read per pano), so an interrupted job resumes at
+the first unfinished stage. Big arrays stay on disk, never in a broker message.
 """
 
 from __future__ import annotations
 
-import pickle
 import time
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +22,9 @@ import numpy as np
 
 from pipeline import assemble, bev, export, hypotheses, posegraph, stitch, verifiers, verify
 from pipeline.data import TourError
-from pipeline.files import atomic_write_bytes, atomic_write_json
+from pipeline.files import atomic_write_json
 from pipeline.options import ReconstructOptions
+from pipeline.state import load_state, save_state
 from pipeline.tour import load_tour
 
 #: progress(stage, fraction of that stage done in [0, 1])
@@ -37,10 +35,6 @@ def _no_progress(stage: str, fraction: float) -> None:
     return None
 
 
-#: What every stage result file starts with: the format and its version. Results are
-#: compressed (zlib level 1: the BEV planes shrink about 2.7x for a second of CPU on a
-#: 32-pano tour), and one written by another version is refused, not misread.
-STATE_HEADER = b"panoplan-stage-result 1\n"
 #: Stage results kept in an archive of their own: (save, load). The BEV views, the bulk of
 #: a job's state, are an npz-layout zip that a reader opens per pano (bev.BevArchive).
 ARCHIVED: dict[str, tuple[Callable[[Path, Any], None], Callable[[Path], Any]]] = {
@@ -59,8 +53,7 @@ class Workspace:
         return self.out_dir / ".work"
 
     def path(self, name: str) -> Path:
-        suffix = ".npz" if name in ARCHIVED else ".pkl"
-        return self.work_dir / f"{name}{suffix}"
+        return self.work_dir / f"{name}.npz"
 
     def done(self, name: str) -> bool:
         return self.path(name).is_file()
@@ -69,20 +62,13 @@ class Workspace:
         if name in ARCHIVED:
             ARCHIVED[name][0](self.path(name), value)
             return
-        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-        atomic_write_bytes(self.path(name), STATE_HEADER + zlib.compress(data, 1))
+        save_state(self.path(name), value)
 
     def load(self, name: str) -> Any:
         path = self.path(name)
         if name in ARCHIVED:
             return ARCHIVED[name][1](path)
-        data = path.read_bytes()
-        if not data.startswith(STATE_HEADER):
-            raise TourError(
-                f"{path}: a stage result of another panoplan version; run again without "
-                "--resume (or restart the job from scratch)"
-            )
-        return pickle.loads(zlib.decompress(data[len(STATE_HEADER) :]))
+        return load_state(path)
 
     def remove_partial(self, name: str) -> None:
         """Delete what a killed writer of ``name`` left half-written: its temporary files (a
@@ -99,10 +85,9 @@ class Workspace:
         return next((stage for stage in STAGES if not self.done(stage)), None)
 
     def clear(self, keep: tuple[str, ...] = ()) -> None:
-        for pattern in ("*.pkl", "*.npz"):
-            for path in self.work_dir.glob(pattern):
-                if path.stem not in keep:
-                    path.unlink()
+        for path in self.work_dir.glob("*.npz"):
+            if path.stem not in keep:
+                path.unlink()
 
 
 @dataclass(frozen=True)

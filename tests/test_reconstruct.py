@@ -15,6 +15,7 @@ from pipeline import conventions as cv
 from pipeline.cli import main
 from pipeline.contract import validate_outputs
 from pipeline.run import STAGES, Workspace
+from pipeline.state import STATE_FORMAT
 from tests.scenes import SceneRoom, SceneWDO, two_room_scene, write_tour
 
 
@@ -308,14 +309,18 @@ def test_stage_results_of_another_version_are_refused(tour_dir, tmp_path, capsys
     out = tmp_path / "out"
     assert _reconstruct(tour_dir, out) == 0
     workspace = Workspace(out)
-    # compressed, with the format's header
-    assert workspace.path("verify").read_bytes().startswith(b"panoplan-stage-result 1\n")
-    # a result written by another version (here: a bare pickle) is refused, not misread
-    workspace.path("verify").write_bytes(pickle.dumps({"scores": []}))
+    # a result written by another format version is refused, not misread
+    with zipfile.ZipFile(workspace.path("verify"), "a") as archive:
+        archive.writestr("state.json", json.dumps({"format": STATE_FORMAT, "version": 1}))
     workspace.path("assemble").unlink()
     code = _reconstruct(tour_dir, out, "--resume")
     err = capsys.readouterr().err
-    assert code == 2 and "verify.pkl: a stage result of another panoplan version" in err, err
+    assert code == 2 and "verify.npz: a stage result of format version 1" in err, err
+    # and so is a pickle where a result should be
+    workspace.path("verify").write_bytes(pickle.dumps({"scores": []}))
+    code = _reconstruct(tour_dir, out, "--resume")
+    err = capsys.readouterr().err
+    assert code == 2 and "verify.npz: not a readable panoplan stage result" in err, err
     # the BEV archive names its format's version too
     bevs = workspace.load("bev")
     assert set(bevs) == set(_pano_ids(tour_dir)) and bevs[next(iter(bevs))].floor.ndim == 3

@@ -25,10 +25,9 @@ from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import OperationalError as DBOperationalError
 
-from core import flow
+from core import flow, transitions
 from core.config import Settings, get_settings
 from core.db import (
-    ACTIVE_STATES,
     Job,
     JobState,
     StageRun,
@@ -69,24 +68,11 @@ class StepRun:
         self._last_progress = 0.0
 
     def begin(self) -> bool:
-        now = utcnow()
         with session_scope(self.url) as session:
-            claimed = session.execute(
-                update(Job)
-                .where(
-                    Job.id == self.job_id,
-                    Job.generation == self.generation,
-                    Job.dispatch_token == self.token,
-                    Job.state.in_(ACTIVE_STATES),
-                )
-                .values(state=JobState.RUNNING, stage=self.stage, phase="executing", touched_at=now)
-            ).rowcount
-            if claimed != 1:
+            moved = transitions.claim(session, self.job_id, self.generation, self.token, self.stage)
+            if not moved.won:
                 return False
-            job = get_job(session, self.job_id)
-            if job.started_at is None:
-                job.started_at = now
-            self.options = dict(job.options or {})
+            self.options = dict(get_job(session, self.job_id).options or {})
         return True
 
     def _still_ours(self) -> bool:
@@ -230,25 +216,17 @@ class StepRun:
 
     def fail(self, code: str, message: str) -> None:
         log.warning("job %s failed in %s: %s: %s", self.job_id, self.stage, code, message)
-        notify = False
-        with session_scope(self.url) as session:
-            job = get_job(session, self.job_id)
-            if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
-                return
-            notify = flow.finish_job(
-                self.settings, session, job, JobState.FAILED, code, message, self.stage
-            )
-        if notify:
-            flow.queue_webhook(self.settings, self.job_id)
+        self._finish(JobState.FAILED, code=code, message=message, stage=self.stage)
 
     def succeed(self) -> None:
-        notify = False
+        self._finish(JobState.SUCCEEDED)
+
+    def _finish(self, state: JobState, **error: str | None) -> None:
         with session_scope(self.url) as session:
-            job = get_job(session, self.job_id)
-            if job is None or job.generation != self.generation or job.state not in ACTIVE_STATES:
-                return
-            notify = flow.finish_job(self.settings, session, job, JobState.SUCCEEDED)
-        if notify:
+            moved = transitions.finish(
+                session, self.settings, self.job_id, state, generation=self.generation, **error
+            )
+        if moved.notify:
             flow.queue_webhook(self.settings, self.job_id)
 
 

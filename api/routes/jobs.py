@@ -15,7 +15,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import TypeAdapter, ValidationError
-from sqlalchemy import func, select, update
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -33,7 +33,7 @@ from api.responses import (
     error_responses,
 )
 from api.schemas import IncrementalCreate, RestartBody
-from core import flow
+from core import flow, transitions
 from core.config import Settings
 from core.db import (
     ACTIVE_STATES,
@@ -44,7 +44,6 @@ from core.db import (
     VerifyChunk,
     get_job,
     read_session,
-    utcnow,
 )
 from core.jobs import job_view
 from core.webhooks import webhook_problem
@@ -286,20 +285,7 @@ async def create_job(
             raise
     finally:
         await form.close()
-    job = Job(
-        id=job_id,
-        owner=caller.name,
-        state=JobState.QUEUED,
-        upload="oneshot",
-        options=options,
-        webhook=webhook,
-        stage_progress={},
-        timings={},
-        created_at=utcnow(),
-        committed_at=utcnow(),
-        phase="enqueued",
-        touched_at=utcnow(),
-    )
+    job = transitions.new_job(job_id, caller.name, "oneshot", options, webhook)
     await run_in_threadpool(_save_and_dispatch, session, job, settings)
     return _accepted(job, settings, 202)
 
@@ -407,17 +393,7 @@ async def _create_incremental(
         return _accepted(existing, settings, 200)
     paths = flow.job_paths(settings, job_id)
     (paths.tour / "panos").mkdir(parents=True, exist_ok=True)
-    job = Job(
-        id=job_id,
-        owner=caller.name,
-        state=JobState.UPLOADING,
-        upload="incremental",
-        created_at=utcnow(),
-        options=options,
-        webhook=webhook,
-        stage_progress={},
-        timings={},
-    )
+    job = transitions.new_job(job_id, caller.name, "incremental", options, webhook)
     await run_in_threadpool(_save, session, job)
     return _accepted(job, settings, 201)
 
@@ -750,13 +726,9 @@ def commit_job(
     _require_state(job, (JobState.UPLOADING,), "commit")
     tour = flow.job_paths(settings, job.id).tour
     _check_tour(tour, job.options or {})
-    won = session.execute(
-        update(Job)
-        .where(Job.id == job.id, Job.state == JobState.UPLOADING)
-        .values(state=JobState.QUEUED, committed_at=utcnow(), phase="enqueued", touched_at=utcnow())
-    ).rowcount
+    moved = transitions.commit(session, job.id)
     session.commit()
-    if won != 1:
+    if not moved.won:
         raise ApiError(409, "wrong_state", "the job was committed already")
     flow.dispatch(settings, job.id)
     session.refresh(job)
@@ -775,29 +747,13 @@ def cancel_job(
     session: SessionDep,
 ) -> dict:
     _require_state(job, (JobState.UPLOADING, *ACTIVE_STATES), "cancel")
-    # The generation bump makes the running task's watchdog interrupt it, and every queued
-    # message of this job drop itself.
-    won = session.execute(
-        update(Job)
-        .where(Job.id == job.id, Job.generation == job.generation, Job.state == job.state)
-        .values(generation=Job.generation + 1)
-    ).rowcount
-    if won != 1:
-        session.rollback()
-        raise ApiError(409, "wrong_state", "the job changed state meanwhile; look again")
-    session.refresh(job)
-    notify = flow.finish_job(
-        settings,
-        session,
-        job,
-        JobState.CANCELLED,
-        "cancelled",
-        "cancelled by the caller",
-        job.stage,
-    )
+    moved = transitions.cancel(session, settings, job.id, job.state, job.generation, job.stage)
     session.commit()
-    if notify:
+    if not moved.won:
+        raise ApiError(409, "wrong_state", "the job changed state meanwhile; look again")
+    if moved.notify:
         flow.queue_webhook(settings, job.id)
+    session.refresh(job)
     return job_view(job, settings)
 
 
@@ -871,22 +827,12 @@ def restart_job(
     # Resume: keep the timings of the stages whose output is still on disk.
     kept = {s: t for s, t in (job.timings or {}).items() if workspace.done(s)}
     progress = {s: 1.0 for s in kept}
-    job.generation += 1
-    job.state = JobState.QUEUED
-    job.stage = None
-    job.error_code = job.error_message = job.error_stage = None
-    job.finished_at = job.expires_at = None
-    job.timings = kept
-    job.stage_progress = progress
-    job.progress = flow.overall_progress(progress)
-    job.verify_chunks = None
-    job.verify_joiner = None
-    job.webhook_sent = False
-    job.webhook_delivered_at = None
-    job.webhook_attempts = 0
-    job.phase = "enqueued"
-    job.touched_at = utcnow()
-    job.redispatches = 0
+    moved = transitions.restart(
+        session, job.id, job.state, job.generation, kept, progress, flow.overall_progress(progress)
+    )
+    if not moved.won:
+        session.rollback()
+        raise ApiError(409, "wrong_state", "the job changed state meanwhile; look again")
     session.commit()
     flow.dispatch(settings, job.id)
     session.refresh(job)

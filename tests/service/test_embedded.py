@@ -195,7 +195,7 @@ def test_cancel_on_the_embedded_broker(
     done = embedded.wait_state(next_id, {}, timeout=60)
     validate_results(embedded.client, done, synth_tour, key="")
     work = embedded.data_dir / "jobs" / job_id / "out" / ".work"
-    assert not (work / "verify.pkl").exists()
+    assert not (work / "verify.npz").exists()
     assert embedded.client.get(f"/v1/jobs/{job_id}").json()["state"] == "cancelled"
 
 

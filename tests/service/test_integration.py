@@ -232,8 +232,8 @@ def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
         time.sleep(0.1)
     assert time.monotonic() - started < 3.0, "the running stage was not stopped promptly"
     time.sleep(5.0)  # past the time the whole verification would have needed here
-    assert not (work / "verify.pkl").exists(), "the cancelled stage must not have finished"
-    assert (work / "hypotheses.pkl").exists()
+    assert not (work / "verify.npz").exists(), "the cancelled stage must not have finished"
+    assert (work / "hypotheses.npz").exists()
     kept = {s: answer.json()["stages"][s]["seconds"] for s in ("layout", "bev", "hypotheses")}
     assert get_job(stack, job["id"])["state"] == "cancelled"
 
