@@ -1,6 +1,8 @@
 """Job records in a database through SQLAlchemy: SQLite by default, PostgreSQL in production.
 
-The database, not the broker, is the durable state: a job's state, stage, progress,
+The schema is versioned by Alembic (:mod:`core.migrations`); every process brings the
+database to the newest version when it first opens it. The database, not the broker, is
+the durable state: a job's state, stage, progress,
 timings and errors live here, and so does the counter that joins the verification
 chunks. Flushing the broker loses no job.
 """
@@ -9,7 +11,6 @@ from __future__ import annotations
 
 import datetime as dt
 import os
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from enum import StrEnum
@@ -29,6 +30,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+
+from core import migrations
 
 
 class JobState(StrEnum):
@@ -173,21 +176,9 @@ def get_engine(url: str) -> Engine:
             # No pre-ping (a round trip per checkout, a third of a poll's cost): a connection
             # that died with a database restart is dropped at its first error instead.
             engine = create_engine(url, pool_recycle=600, pool_size=8, max_overflow=16)
-        _create_tables(engine)
+        migrations.upgrade(engine)  # the schema, in its newest version
         _engines[key] = engine
     return engine
-
-
-def _create_tables(engine: Engine) -> None:
-    # Why the retry: the API and several workers may start at once and race on CREATE TABLE.
-    for attempt in range(5):
-        try:
-            Base.metadata.create_all(engine)
-            return
-        except Exception:  # noqa: BLE001
-            if attempt == 4:
-                raise
-            time.sleep(0.2 * (attempt + 1))
 
 
 _makers: dict[tuple[int, str], sessionmaker[Session]] = {}

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from pipeline import conventions as cv
-from pipeline.data import WDO, RoomLayout, Tour, TourError
+from pipeline.data import WDO, RoomLayout, StateError, Tour
 from pipeline.files import atomic_writer
 from pipeline.tour import read_image
 
@@ -293,9 +293,9 @@ class BevArchive(Mapping[str, PanoBEV]):
             with zipfile.ZipFile(self.path) as archive:
                 meta = json.loads(archive.read("meta.json"))
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-            raise TourError(f"{self.path}: not a BEV archive ({error})") from None
+            raise StateError(f"{self.path}: not a BEV archive ({error})") from None
         if meta.get("format") != BEV_FORMAT or meta.get("version") != BEV_FORMAT_VERSION:
-            raise TourError(
+            raise StateError(
                 f"{self.path}: a stage result of another panoplan version; run again without "
                 "--resume (or restart the job from scratch)"
             )

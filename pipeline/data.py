@@ -12,6 +12,11 @@ class TourError(ValueError):
     """Bad input: the message names the file or field and says what to fix."""
 
 
+class StateError(TourError):
+    """A saved stage result that cannot be read: of another format version, damaged, or not
+    one at all. The run must start again from the tour (the message says so)."""
+
+
 class ModelError(RuntimeError):
     """A deployed model is missing, corrupt or not the one its card describes: the
     installation's problem, never the user's tour. The message names the file."""

@@ -25,7 +25,10 @@ from pydantic import BaseModel
 from shapely.geometry.base import BaseGeometry
 
 from pipeline import assemble, data, hypotheses, options, posegraph, stitch, verify
+from pipeline.data import StateError
 from pipeline.files import atomic_writer
+
+__all__ = ["STATE_FORMAT", "STATE_VERSION", "StateError", "load_state", "save_state"]
 
 STATE_FORMAT = "panoplan-stage-result"
 STATE_VERSION = 2
@@ -54,11 +57,6 @@ TYPES: dict[str, type] = {
         options.GeoReference,
     )
 }
-
-
-class StateError(data.TourError):
-    """A stage result that cannot be read: of another version, damaged, or not one at all
-    (a run to start again, as a tour that cannot be read is)."""
 
 
 def save_state(path: Path, value: Any) -> None:

@@ -248,10 +248,19 @@ def _options(run: StepRun):  # noqa: ANN202
 
 
 def _handle_error(task, run: StepRun, error: BaseException) -> str:  # noqa: ANN001
-    from pipeline.data import ModelError, TourError
+    from pipeline.data import ModelError, StateError, TourError
 
     if isinstance(error, JobCancelled):
         return "cancelled"
+    if isinstance(error, StateError):
+        # the server's files, not the upload: saved by another panoplan version, or damaged
+        log.error("job %s: unreadable stage result: %s", run.job_id, error)
+        run.fail(
+            "stale_state",
+            "the job's saved stage results cannot be read by this panoplan version; "
+            "restart the job with from_scratch",
+        )
+        return "failed"
     if isinstance(error, TourError):
         # the caller knows its files by their names in the tour, not by the server's paths
         paths = flow.job_paths(run.settings, run.job_id)

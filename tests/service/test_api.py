@@ -16,9 +16,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.main import create_app
-from core import flow
+from core import flow, transitions
 from core.config import Settings
-from core.db import Job, session_scope, utcnow
+from core.db import FINAL_STATES, Job, JobState, session_scope, utcnow
 from tests.service.conftest import (
     KEY_A,
     KEY_ADMIN,
@@ -657,7 +657,9 @@ def _write_results(settings: Settings, job_id: str) -> None:
     (out / "floorplan.png").write_bytes(png_bytes(8, 4))
     with session_scope(settings.resolved_database_url) as session:
         job = session.get(Job, job_id)
-        flow.finish_job(settings, session, job, "succeeded")
+        if job.state in FINAL_STATES:  # an ended job runs again before it can succeed
+            assert transitions.restart(session, job_id, job.state, job.generation, {}, {}, 0).won
+        assert transitions.finish(session, settings, job_id, JobState.SUCCEEDED).won
 
 
 def test_results_and_alignment_pages(client: TestClient, settings: Settings, tour: Path) -> None:

@@ -106,3 +106,20 @@ def test_chunk_count_follows_the_hypotheses(settings: Settings) -> None:
     assert flow.n_verify_chunks(settings, 10**6, processes=1) == 1
     assert flow.n_verify_chunks(settings, 10**6, processes=2) == 2
     assert flow.n_verify_chunks(settings, 10**6, processes=0) == 1
+
+
+def test_a_stage_result_of_another_version_fails_the_job_as_stale_state(
+    settings: Settings,
+) -> None:
+    from pipeline.data import StateError
+    from worker.tasks import StepRun, _handle_error
+
+    add_job(settings, "old", state="running", dispatch_token="t")
+    run = StepRun(settings, "old", 0, "t", "verify")
+    assert run.begin()
+    path = flow.job_paths(settings, "old").out / ".work" / "verify.npz"
+    assert _handle_error(None, run, StateError(f"{path}: format version 1")) == "failed"
+    with session_scope(settings.resolved_database_url) as session:
+        job = session.get(Job, "old")
+        assert (job.state, job.error_code, job.error_stage) == ("failed", "stale_state", "verify")
+        assert "from_scratch" in job.error_message and str(settings.data_dir) not in job.error_message
