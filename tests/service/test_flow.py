@@ -122,4 +122,6 @@ def test_a_stage_result_of_another_version_fails_the_job_as_stale_state(
     with session_scope(settings.resolved_database_url) as session:
         job = session.get(Job, "old")
         assert (job.state, job.error_code, job.error_stage) == ("failed", "stale_state", "verify")
-        assert "from_scratch" in job.error_message and str(settings.data_dir) not in job.error_message
+        assert (
+            "from_scratch" in job.error_message and str(settings.data_dir) not in job.error_message
+        )
