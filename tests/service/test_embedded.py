@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -165,11 +166,13 @@ def submit_big(embedded: Embedded, tour: Path) -> str:
     return answer.json()["id"]
 
 
-def wait_verify(embedded: Embedded, job_id: str, timeout: float = 60) -> dict:
+def wait_stage(
+    embedded: Embedded, job_id: str, stages: tuple[str, ...] = ("verify",), timeout: float = 60
+) -> dict:
     deadline = time.monotonic() + timeout
     while True:
         job = embedded.client.get(f"/v1/jobs/{job_id}").json()
-        if job["state"] == "running" and job["stage"] == "verify":
+        if job["state"] == "running" and job["stage"] in stages:
             return job
         assert job["state"] in ("queued", "running"), job
         assert time.monotonic() < deadline, job
@@ -181,7 +184,7 @@ def test_cancel_on_the_embedded_broker(
 ) -> None:
     embedded.wait_ready()
     job_id = submit_big(embedded, big_tour)
-    wait_verify(embedded, job_id)
+    wait_stage(embedded, job_id)
     time.sleep(0.3)
     cancelled = embedded.client.post(f"/v1/jobs/{job_id}/cancel").json()
     assert cancelled["state"] == "cancelled" and cancelled["stages"]["verify"]["progress"] < 1
@@ -267,26 +270,56 @@ def children(pid: int) -> list[int]:
     return found
 
 
-def test_serve_restarts_a_killed_worker_and_the_job_finishes(
+def wait_worker(embedded: Embedded, killed: list[int], timeout: float = 60) -> int:
+    """Serve's Celery worker, once it runs and is none of those ``killed``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = [pid for pid in children(embedded.process.pid) if pid not in killed]
+        if alive:
+            return alive[0]
+        assert time.monotonic() < deadline, embedded.log.read_text()[-3000:]
+        time.sleep(0.1)
+
+
+def test_serve_restarts_a_worker_killed_at_several_points_and_the_job_finishes(
     embedded: Embedded, big_tour: Path
 ) -> None:
+    """One job, three SIGKILLs of serve's worker and its pool: at a seeded random moment of
+    the BEV stage, a third into the second verification chunk, and at a seeded random
+    moment of stitching or export (outputs half-written). Serve restarts the worker each
+    time, the reconciler re-dispatches what was lost, and the job ends once, complete."""
+    rng = random.Random(3)
     embedded.wait_ready()
     job_id = submit_big(embedded, big_tour)
-    running = wait_verify(embedded, job_id)
-    [worker] = children(embedded.process.pid)
-    kill_inside_a_later_chunk(
-        running,
-        lambda: embedded.client.get(f"/v1/jobs/{job_id}").json(),
-        lambda: os.killpg(worker, signal.SIGKILL),  # the worker and its pool, mid-chunk
-        embedded.log,
-    )
-    job = embedded.wait_state(job_id, {}, timeout=120)
+
+    def get() -> dict:
+        return embedded.client.get(f"/v1/jobs/{job_id}").json()
+
+    killed: list[int] = []
+
+    def kill_at_random_in(stages: tuple[str, ...], within_s: float) -> None:
+        wait_stage(embedded, job_id, stages, timeout=120)
+        worker = wait_worker(embedded, killed)
+        time.sleep(rng.uniform(0.0, within_s))
+        assert get()["state"] == "running", "the kill must land inside the job"
+        os.killpg(worker, signal.SIGKILL)
+        killed.append(worker)
+
+    kill_at_random_in(("bev",), 0.5)
+    running = wait_stage(embedded, job_id, ("verify",), timeout=120)
+    worker = wait_worker(embedded, killed)
+    kill_inside_a_later_chunk(running, get, lambda: os.killpg(worker, signal.SIGKILL), embedded.log)
+    killed.append(worker)
+    kill_at_random_in(("stitch", "export"), 0.3)
+
+    job = embedded.wait_state(job_id, {}, timeout=180)
     assert job["state"] == "succeeded", job
-    assert "restarting it" in embedded.log.read_text()
-    assert children(embedded.process.pid) != [worker]
+    assert embedded.log.read_text().count("restarting it") >= 3
     results = validate_results(embedded.client, job, big_tour, key="")
     assert job["stages"]["verify"]["count"] == job["stages"]["hypotheses"]["count"]
     assert len(results["alignments"]) == job["stages"]["hypotheses"]["count"]
+    jobs = embedded.client.get("/v1/jobs", params={"limit": 100}).json()["jobs"]
+    assert [j["id"] for j in jobs].count(job_id) == 1
 
 
 # Last in this module: it kills the module's service.
