@@ -9,8 +9,10 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -24,6 +26,7 @@ from tests.service.conftest import (
     drop_dir,
     free_port,
     kill_inside_a_later_chunk,
+    make_tour,
     private_dir,
     stop_process,
     tour_files,
@@ -177,6 +180,52 @@ def wait_stage(
         assert job["state"] in ("queued", "running"), job
         assert time.monotonic() < deadline, job
         time.sleep(0.05)
+
+
+def test_concurrent_one_shot_uploads_on_the_embedded_default(
+    embedded: Embedded, tmp_path: Path
+) -> None:
+    """20 clients POST a tour at once, each with its own id: all are accepted within 10 s,
+    /healthz answers within 1 s throughout, no 5xx; a retry with the same id gets the same
+    job back, never a second one."""
+    embedded.wait_ready()
+    files = tour_files(make_tour(tmp_path / "tour", n=3))
+    ids = [f"concurrent-{i:02d}-{os.getpid()}" for i in range(20)]
+    healthz: list[float] = []
+    stop = threading.Event()
+
+    def poll_health() -> None:
+        with httpx.Client(base_url=str(embedded.client.base_url), timeout=30) as client:
+            while not stop.is_set():
+                start = time.monotonic()
+                assert client.get("/healthz").status_code == 200
+                healthz.append(time.monotonic() - start)
+                stop.wait(0.1)
+
+    def post(job_id: str) -> tuple[int, float, str]:
+        start = time.monotonic()
+        with httpx.Client(base_url=str(embedded.client.base_url), timeout=30) as client:
+            answer = client.post("/v1/jobs", files=files, data={"id": job_id})
+        return answer.status_code, time.monotonic() - start, answer.json().get("id", "")
+
+    poller = threading.Thread(target=poll_health, daemon=True)
+    poller.start()
+    try:
+        with ThreadPoolExecutor(len(ids)) as pool:
+            answers = list(pool.map(post, ids))
+            retried = list(pool.map(post, ids[:5]))
+    finally:
+        stop.set()
+        poller.join(timeout=30)
+    assert [code for code, _, _ in answers] == [202] * len(ids), answers
+    assert max(seconds for _, seconds, _ in answers) < 10, answers
+    assert [(code, job_id) for code, _, job_id in retried] == [(200, i) for i in ids[:5]]
+    assert healthz and max(healthz) < 1.0, f"/healthz took up to {max(healthz):.2f} s"
+    listed = embedded.client.get("/v1/jobs", params={"limit": 100}).json()["jobs"]
+    assert sorted(j["id"] for j in listed if j["id"] in ids) == ids, "one job per id"
+    for job_id in ids:  # every job ends (cancelled if the worker has not run it yet)
+        embedded.client.post(f"/v1/jobs/{job_id}/cancel")
+        assert embedded.wait_state(job_id, {})["state"] in ("succeeded", "failed", "cancelled")
 
 
 def test_cancel_on_the_embedded_broker(
