@@ -317,8 +317,8 @@ def _give_up(settings: Settings, job_id: str) -> bool:
             JobState.FAILED,
             generation=job.generation,
             code="stage_lost",
-            message=f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its worker died "
-            "or it ran past the hard time limit, PANOPLAN_STAGE_HARD_TIME_LIMIT_S); "
+            message=f"stage {job.stage or 'layout'} was lost {job.redispatches} times (its "
+            "worker died or it ran past the hard time limit, PANOPLAN_STAGE_HARD_TIME_LIMIT_S); "
             "restart the job once the cause is fixed",
             stage=job.stage,
         ).notify
