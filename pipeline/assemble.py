@@ -194,7 +194,8 @@ class _Doors:
             self.probe.append(probe)
             self.passage.append(passage)
             shape = shapely.make_valid(shapely.Polygon(layout.polygon))
-            self.interior.append(shape.buffer(-INTERIOR_INSET_M))
+            # simplified to 1 cm first: a per-column outline makes the inset 14x slower
+            self.interior.append(shape.simplify(0.01).buffer(-INTERIOR_INSET_M))
             # simplified: the one-room test needs areas, not every column's vertex
             self.room.append(shape.simplify(0.05))
 

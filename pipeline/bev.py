@@ -77,14 +77,38 @@ def pixel_from_frame(size: int, resolution_m: float) -> np.ndarray:
     )
 
 
-def _plane_maps(points: np.ndarray, plane_height_m: float, width: int, height: int):
-    """remap() lookup tables for points on a horizontal plane at ``plane_height_m`` (camera = 0)."""
-    theta = np.arctan2(points[..., 1], points[..., 0])
+@functools.lru_cache(maxsize=4)
+def _grid_polar(size: int, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(normalised column, horizontal distance) of every BEV pixel centre: the same for
+    every pano of a tour, so computed once (read-only)."""
+    points = grid_points(size, resolution_m)
+    column = cv.azimuth_to_column(np.arctan2(points[..., 1], points[..., 0]))
     distance = np.hypot(points[..., 0], points[..., 1])
-    phi = np.arctan2(plane_height_m, distance)
-    u = cv.azimuth_to_column(theta)
-    v = cv.elevation_to_row(phi)
-    return (u * width - 0.5).astype(np.float32), (v * height - 0.5).astype(np.float32)
+    return _read_only(column), _read_only(distance)
+
+
+@functools.lru_cache(maxsize=8)
+def _column_map(size: int, resolution_m: float, width: int) -> np.ndarray:
+    column, _ = _grid_polar(size, resolution_m)
+    return _read_only((column * width - 0.5).astype(np.float32))
+
+
+@functools.lru_cache(maxsize=8)
+def _plane_maps(
+    size: int, resolution_m: float, plane_height_m: float, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """remap() lookup tables for the BEV grid's points on a horizontal plane at
+    ``plane_height_m`` (camera = 0). Cached: a tour's panos share the floor plane's."""
+    _, distance = _grid_polar(size, resolution_m)
+    row = cv.elevation_to_row(np.arctan2(plane_height_m, distance))
+    return _column_map(size, resolution_m, width), _read_only(
+        (row * height - 0.5).astype(np.float32)
+    )
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
 
 
 def layout_mask(layout: RoomLayout, size: int, resolution_m: float) -> np.ndarray:
@@ -104,14 +128,12 @@ def pano_bev(
 ) -> PanoBEV:
     """Floor and ceiling BEV of one pano (BGR image, any 2:1 size)."""
     size = int(round(extent_m / resolution_m))
-    points = grid_points(size, resolution_m)
     height, width = image.shape[:2]
     mask = layout_mask(layout, size, resolution_m)
-    nadir = np.hypot(points[..., 0], points[..., 1]) < NADIR_RADIUS_M
-    mask[nadir] = 0
+    mask[_grid_polar(size, resolution_m)[1] < NADIR_RADIUS_M] = 0
     views = []
     for plane in (-layout.camera_height_m, layout.ceiling_height_m - layout.camera_height_m):
-        map_x, map_y = _plane_maps(points, plane, width, height)
+        map_x, map_y = _plane_maps(size, resolution_m, float(plane), width, height)
         views.append(cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP))
     return PanoBEV(views[0], mask, views[1], mask.copy(), resolution_m, extent_m)
 

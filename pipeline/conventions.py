@@ -97,10 +97,21 @@ def rotation_matrix(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def _wrap(angle: float) -> float:
+    """:func:`wrap_angle` of one float, without numpy's per-call overhead."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def compose(aTb: np.ndarray, bTc: np.ndarray) -> np.ndarray:
     """aTb * bTc = aTc; both may be (..., 3) arrays."""
     aTb = np.asarray(aTb, dtype=np.float64)
     bTc = np.asarray(bTc, dtype=np.float64)
+    if aTb.shape == bTc.shape == (3,):
+        # one pose each, the search's commonest call: plain floats are ten times faster
+        x, y, yaw = aTb.tolist()
+        u, v, turn = bTc.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([x + c * u - s * v, y + s * u + c * v, _wrap(yaw + turn)])
     c, s = np.cos(aTb[..., 2]), np.sin(aTb[..., 2])
     # written into one array, not stacked: the search calls this on tiny arrays, often
     out = np.empty(np.broadcast_shapes(aTb.shape, bTc.shape))
@@ -113,6 +124,10 @@ def compose(aTb: np.ndarray, bTc: np.ndarray) -> np.ndarray:
 def inverse(aTb: np.ndarray) -> np.ndarray:
     """(aTb)^-1 = bTa."""
     aTb = np.asarray(aTb, dtype=np.float64)
+    if aTb.shape == (3,):
+        x, y, yaw = aTb.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([-(c * x + s * y), -(-s * x + c * y), _wrap(-yaw)])
     c, s = np.cos(aTb[..., 2]), np.sin(aTb[..., 2])
     out = np.empty(aTb.shape)
     out[..., 0] = -(c * aTb[..., 0] + s * aTb[..., 1])

@@ -45,8 +45,29 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def readable_json(value: Any, levels: int = 2) -> str:
+    """JSON with the members of its outer ``levels`` of objects one per line, and a list's
+    items one per line, each item whole on its line: a floorplan's features or a tour's
+    alignments one per line, as easy to read and diff as indented JSON, but written by
+    json's C encoder (``indent=`` makes json fall back to its pure-Python one, five times
+    slower on a floorplan)."""
+    return _readable(value, levels, 0) + "\n"
+
+
+def _readable(value: Any, levels: int, depth: int) -> str:
+    if depth >= levels or not isinstance(value, (dict, list)) or not value:
+        return json.dumps(value)
+    pad = " " * (depth + 1)
+    if isinstance(value, dict):
+        members = [f"{pad}{json.dumps(str(k))}: {_readable(v, levels, depth + 1)}"
+                   for k, v in value.items()]  # fmt: skip
+        return "{\n" + ",\n".join(members) + "\n" + pad[:-1] + "}"
+    members = [pad + json.dumps(v) for v in value]
+    return "[\n" + ",\n".join(members) + "\n" + pad[:-1] + "]"
+
+
 def atomic_write_json(path: Path, value: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(value, indent=1) + "\n").encode())
+    atomic_write_bytes(path, readable_json(value).encode())
 
 
 @contextmanager

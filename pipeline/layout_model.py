@@ -32,7 +32,7 @@ from shapely.geometry import Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.data import ModelError
-from pipeline.files import file_sha256
+from pipeline.files import file_sha256, readable_json
 from pipeline.layout import boundary_confidence
 from pipeline.synth import project
 
@@ -371,7 +371,7 @@ def horizon_net_document(decoded: DecodedLayout, camera_height_m: float) -> dict
 
 def document_bytes(document: dict) -> bytes:
     """A layout document as written to disk (deterministic: same document, same bytes)."""
-    return (json.dumps(document, indent=1) + "\n").encode()
+    return readable_json(document).encode()
 
 
 @dataclass

@@ -85,7 +85,8 @@ def _wall_crossings(
     """Windows into other rooms, and doors into other rooms' walls, over the placed panos."""
     windows = doors = 0
     rooms = {r.room: r for r in floorplan.rooms}
-    interiors = {r.room: r.shape.buffer(-INTERIOR_INSET_M) for r in floorplan.rooms}
+    # simplified to 1 cm first: per-column outlines make the inset 14x slower
+    interiors = {r.room: r.shape.simplify(0.01).buffer(-INTERIOR_INSET_M) for r in floorplan.rooms}
     # per placed pano, its W/D/O centres and probes in its component's frame
     probes = {}
     for pano in floorplan.room_of:

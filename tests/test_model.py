@@ -18,6 +18,7 @@ from pipeline.hypotheses import generate
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.tour import load_tour
 from pipeline.verifiers import DEFAULT_MODEL
+from pipeline.verifiers.inputs import geometry_inputs, verifier_inputs
 from pipeline.verifiers.onnx import OnnxVerifier
 from pipeline.verifiers.oracle import hypothesis_labels
 
@@ -72,3 +73,12 @@ def test_scores_right_alignments_high_and_wrong_ones_low(verifier, tmp_path):
     assert false_positive_rate <= 0.03, (recall, false_positive_rate)
     assert auc >= 0.9, auc
     assert np.all((scores >= 0) & (scores <= 1))
+
+    # score() maps the views' bytes through a lookup table; score_inputs() takes the [0, 1]
+    # views that training sees. Both must give the model the same numbers.
+    bevs = render_tour_bevs(tour)
+    part = hypotheses.subset(np.arange(40))
+    views = verifier_inputs(part, bevs, verifier.card.size, verifier.card.resolution_m,
+                            verifier.card.channels, layouts=tour.layouts)  # fmt: skip
+    geometry = geometry_inputs(part, tour, bevs, verifier.card.geometry_features)
+    assert np.array_equal(verifier.score_inputs(views, geometry), scores[:40])

@@ -211,12 +211,21 @@ def _door_view_colour(
     colours of the region's P pixels (at least DOOR_VIEW_MIN_PIXELS // 2), ``wedge_pixels``
     the wedge's size."""
     return (
-        float(np.median(np.linalg.norm(this[:, 1:] - other[:, 1:], axis=1))) / 100.0,
-        float(np.median(np.abs(this[:, 0] - other[:, 0]))) / 100.0,
+        _median(np.linalg.norm(this[:, 1:] - other[:, 1:], axis=1)) / 100.0,
+        _median(np.abs(this[:, 0] - other[:, 0])) / 100.0,
         abs(float(np.log((this[:, 0].mean() + 1.0) / (other[:, 0].mean() + 1.0)))),
         float(len(this)) / max(float(wedge_pixels), 1.0),
         1.0,
     )
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of a 1-D array without NaNs, the same value, a fifth of its overhead."""
+    n = len(values)
+    middle = np.partition(values, (n - 1) // 2 if n % 2 else (n // 2 - 1, n // 2))
+    if n % 2:
+        return float(middle[n // 2])
+    return float((middle[n // 2 - 1] + middle[n // 2]) / 2)
 
 
 #: Hypotheses per vectorised batch: bounds memory (CONTOUR_SAMPLES shapely points each)

@@ -65,8 +65,10 @@ def verifier_inputs(
     layouts: dict | None = None,
     door_resolution_m: float | None = None,
     cache: dict | None = None,
+    raw: bool = False,
 ) -> np.ndarray:
-    """(n, 3 * len(channels) or 1 per mask, size, size) float32 in [0, 1]: each hypothesis's aligned views.
+    """(n, 3 * len(channels) or 1 per mask, size, size) float32 in [0, 1]: each hypothesis's aligned views
+    (``raw``: the uint8 pixel values, 0..255, for a caller that maps them itself).
 
     ``cache``: a dict kept across calls on one tour's batches, so that each pano's planes
     are downsampled, and its own views drawn, once per tour and not once per batch.
@@ -137,5 +139,5 @@ def verifier_inputs(
             else:
                 out[k, start] = view
     if not len(hypotheses):
-        return np.zeros((0, 0, size, size), np.float32)
-    return out.astype(np.float32) / np.float32(255.0)
+        return np.zeros((0, 0, size, size), np.uint8 if raw else np.float32)
+    return out if raw else out.astype(np.float32) / np.float32(255.0)

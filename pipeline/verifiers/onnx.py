@@ -119,6 +119,10 @@ class OnnxVerifier:
             self.card.threshold if self.card.edge_threshold is None else self.card.edge_threshold
         )
         self.batch_size = batch_size
+        # uint8 pixel -> the model's input value, computed as score_inputs computes it: one
+        # lookup instead of four passes over every batch.
+        scaled = np.arange(256, dtype=np.float32) / np.float32(255.0)
+        self._normalised = (scaled - self.card.mean) / self.card.std
 
     def _check_geometry_input(self, model_path: Path, inputs: list) -> None:
         """The card's geometry spec, this pipeline's features and the model's second input agree."""
@@ -161,8 +165,12 @@ class OnnxVerifier:
                 layouts=None if tour is None else tour.layouts,
                 door_resolution_m=self.card.door_resolution_m,
                 cache=views,
+                raw=True,
             )
-            scores[index] = self.score_inputs(inputs, None if geometry is None else geometry[index])
+            feeds = {self.card.input_name: self._normalised[inputs]}
+            if geometry is not None:
+                feeds[self.card.geometry_name] = geometry[index]
+            scores[index] = _softmax_match(self.session.run(None, feeds)[0])
             if progress is not None:
                 progress(index[-1] / n)
         return scores
