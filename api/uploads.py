@@ -8,7 +8,6 @@ in one rename at the end, so a refused upload leaves nothing behind. Single file
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import re
 import shutil
@@ -115,18 +114,11 @@ def check_layout(data: bytes, name: str, settings: Settings) -> str:
             {"filename": name},
         )
     try:
-        value = json.loads(data)
-    except RecursionError:
-        raise ApiError(
-            422, "invalid_layout", f"{name}: the JSON is nested too deeply", {"filename": name}
-        ) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ApiError(
-            415,
-            "unsupported_media_type",
-            f"{name}: not JSON ({error}); layouts are ZInD zind_data.json or HorizonNet JSON",
-            {"filename": name},
-        ) from None
+        value = validate.load_layout_json(data, name, "ZInD zind_data.json or HorizonNet JSON")
+    except validate.InputError as error:
+        if error.code == "not_json":
+            raise ApiError(415, "unsupported_media_type", str(error), {"filename": name}) from None
+        raise ApiError(422, "invalid_layout", str(error), {"filename": name}) from None
     try:
         if target == ZIND_NAME:
             check_zind_document(value, name)

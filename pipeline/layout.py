@@ -7,7 +7,6 @@ and the windows, doors and openings as wall segments on it.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from shapely.geometry import Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.data import WDO, RoomLayout, TourError
-from pipeline.validate import InputError, finite, number
+from pipeline.validate import InputError, finite, load_layout_json, number
 
 #: Metric 1-sigma of a boundary point's depth at which its confidence is 1/2.
 CONFIDENCE_SIGMA_M = 0.10
@@ -139,14 +138,7 @@ def room_layout_from_zind(
 
 def read_json(path: Path, expected: str) -> object:
     """A layout file's JSON, or a TourError naming the file and what was ``expected``."""
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise TourError(f"{path}: not valid JSON ({error}); expected {expected}") from None
-    except RecursionError:
-        raise TourError(f"{path}: the JSON is nested too deeply for {expected}") from None
-    except UnicodeDecodeError:
-        raise TourError(f"{path}: not UTF-8 text; expected {expected}") from None
+    return load_layout_json(path.read_bytes(), str(path), expected)
 
 
 def room_layout_from_horizon_net(

@@ -10,6 +10,8 @@ accepts is one the reconstruction reads. Every problem raises :class:`InputError
 
 from __future__ import annotations
 
+import json
+import math
 import zlib
 from dataclasses import dataclass
 
@@ -216,3 +218,55 @@ def number(value: object, where: str, what: str) -> float:
         raise InputError(f"{where}: {what} must be a finite number, got {value!r}",
                          "invalid_layout")  # fmt: skip
     return float(value)
+
+
+def load_layout_json(data: bytes | str, where: str, expected: str) -> object:
+    """A layout file's JSON, refusing NaN and infinity anywhere in it (``NaN``,
+    ``Infinity``, or a number too large for a float), whether or not a reader uses that
+    field: a layout with one is broken. InputError (``invalid_layout``) naming ``where`` and
+    the value's place in the document."""
+    found = []
+
+    def parse_float(text: str) -> float:
+        value = float(text)  # 1e999 parses to infinity
+        if not math.isfinite(value):
+            found.append(text)
+        return value
+
+    def parse_constant(text: str) -> float:
+        found.append(text)
+        return float(text)
+
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+        document = json.loads(text, parse_float=parse_float, parse_constant=parse_constant)
+    except RecursionError:
+        raise InputError(f"{where}: the JSON is nested too deeply for {expected}",
+                         "invalid_layout") from None  # fmt: skip
+    except UnicodeDecodeError:
+        raise InputError(f"{where}: not UTF-8 text; expected {expected}", "not_json") from None
+    except json.JSONDecodeError as error:
+        raise InputError(f"{where}: not valid JSON ({error}); expected {expected}",
+                         "not_json") from None  # fmt: skip
+    if found:
+        place, value = _first_non_finite(document)
+        kind = "NaN" if math.isnan(value) else "infinite"
+        raise InputError(f"{where}: {place} is {kind}; every number must be finite",
+                         "invalid_layout")  # fmt: skip
+    return document
+
+
+def _first_non_finite(document: object) -> tuple[str, float]:
+    """Where the first NaN or infinity of a parsed document is, as a path (``a.b[2]``)."""
+    stack: list[tuple[object, str]] = [(document, "")]
+    while stack:
+        item, place = stack.pop()
+        if isinstance(item, float) and not math.isfinite(item):
+            return place or "the document", item
+        if isinstance(item, dict):
+            stack.extend(
+                (v, f"{place}.{k}" if place else str(k)) for k, v in reversed(item.items())
+            )
+        elif isinstance(item, list):
+            stack.extend((item[i], f"{place}[{i}]") for i in range(len(item) - 1, -1, -1))
+    raise AssertionError("a non-finite number was parsed but not found")

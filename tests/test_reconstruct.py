@@ -177,26 +177,46 @@ def _swap_first_vertices(record: dict) -> None:
     vertices[0], vertices[1] = vertices[1], vertices[0]
 
 
+#: where the first pano's record sits in zind_data.json
+RECORD = "merger.floor_01.complete_room_01.partial_room_01.floor_01_partial_room_01_pano_1"
+
+
 @pytest.mark.parametrize(
     ("change", "needles"),
     [
         (lambda r: r["layout_raw"]["vertices"][1].__setitem__(0, float("nan")),
-         ["layout_raw", "vertices must be finite"]),
+         [f"{RECORD}.layout_raw.vertices[1][0] is NaN; every number must be finite"]),
         (lambda r: r["floor_plan_transformation"]["translation"].__setitem__(0, float("inf")),
-         ["floor_plan_transformation", "translation must be finite"]),
+         [f"{RECORD}.floor_plan_transformation.translation[0] is infinite"]),
+        (lambda r: r.__setitem__("label", -float("inf")), [f"{RECORD}.label is infinite"]),
         (lambda r: r["floor_plan_transformation"].__setitem__("rotation", "north"),
-         ["floor_plan_transformation", "rotation must be a finite number"]),
-        (lambda r: r.__setitem__("camera_height", [1.5]), ["camera_height must be a finite"]),
-        (lambda r: r["layout_raw"]["doors"].__setitem__(0, [float("inf"), 0.0]),
-         ["'doors' must be finite"]),
-        (_swap_first_vertices, ["edges cross each other"]),
+         ["floor_01_partial_room_01_pano_1", "floor_plan_transformation",
+          "rotation must be a finite number"]),
+        (lambda r: r.__setitem__("camera_height", [1.5]),
+         ["floor_01_partial_room_01_pano_1", "camera_height must be a finite"]),
+        (_swap_first_vertices, ["floor_01_partial_room_01_pano_1", "edges cross each other"]),
     ],
 )  # fmt: skip
 def test_bad_numbers_and_polygons_in_zind_data(tour_dir, tmp_path, capsys, change, needles):
-    """NaN, infinity, wrong JSON types, crossing edges: exit 2 naming the file and pano."""
+    """NaN and infinity anywhere (a field no reader uses too), wrong JSON types, crossing
+    edges: exit 2 naming the file and the pano or the value's place."""
     _mutate_zind(tour_dir, change)
-    pano = "floor_01_partial_room_01_pano_1"
-    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", pano, *needles)
+    _expect_error(capsys, tour_dir, tmp_path / "out", "zind_data.json", *needles)
+
+
+def test_nan_anywhere_in_a_horizon_net_file(tour_dir, tmp_path, capsys):
+    from tests.service.conftest import horizon_net_bytes
+
+    (tour_dir / "horizon_net").mkdir()
+    for pano in (tour_dir / "panos").iterdir():
+        (tour_dir / "horizon_net" / f"{pano.stem}.json").write_bytes(horizon_net_bytes())
+    path = tour_dir / "horizon_net" / "floor_01_partial_room_01_pano_1.json"
+    document = json.loads(path.read_text())
+    document["predictions"]["room_shape"]["corners_in_uv"] = [[0.1, 0.6], [0.2, float("nan")]]
+    path.write_text(json.dumps(document))
+    _expect_error(capsys, tour_dir, tmp_path / "out", path.name,
+                  "predictions.room_shape.corners_in_uv[1][1] is NaN", layouts="horizon_net")  # fmt: skip
+    assert not (tmp_path / "out").exists(), "nothing written"
 
 
 def test_truncated_jpeg_is_refused(tour_dir, tmp_path, capsys):

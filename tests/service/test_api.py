@@ -353,13 +353,20 @@ def test_nan_or_inf_in_a_layout_is_refused_at_upload(
         content=(tour / "zind_data.json").read_bytes(),
         headers=auth(),
     )
-    assert_error(put, 422, "invalid_layout", "vertices must be finite")
+    assert_error(put, 422, "invalid_layout", "every number must be finite")
     hn = json.loads(horizon_net_bytes())
     hn["predictions"]["room_shape"]["raw_predictions"]["floor_boundary"][7] = value
     put = client.put(
         f"/v1/jobs/{job['id']}/layouts/a.json", content=json.dumps(hn).encode(), headers=auth()
     )
-    assert_error(put, 422, "invalid_layout", "a.json: floor_boundary")
+    assert_error(put, 422, "invalid_layout", "a.json: predictions.room_shape.raw_predictions")
+    # anywhere in the file, a field that no reader uses included
+    hn = json.loads(horizon_net_bytes())
+    hn["predictions"]["room_shape"]["corners_in_uv"] = [[0.1, value]]
+    put = client.put(
+        f"/v1/jobs/{job['id']}/layouts/a.json", content=json.dumps(hn).encode(), headers=auth()
+    )
+    assert_error(put, 422, "invalid_layout", "a.json: predictions.room_shape.corners_in_uv[0][1]")
     tour_dir = flow.job_paths(settings, job["id"]).tour
     assert not [p for p in tour_dir.rglob("*") if p.is_file()]
 
@@ -443,7 +450,7 @@ def test_refused_one_shot_uploads_leave_nothing(settings: Settings, tmp_path: Pa
             ],
             415,
             "unsupported_media_type",
-            "not JSON",
+            "not valid JSON",
         ),
         (client_for(settings), [("panos", ("../a.jpg", small, "image/jpeg")), zind], 202, None, ""),
         (
