@@ -58,7 +58,22 @@ def _clean_polygon(points: np.ndarray, source: str) -> np.ndarray:
         raise TourError(
             f"{source}: a room layout needs at least 3 distinct vertices, got {len(cleaned)}"
         )
+    _near(cleaned, source, "a vertex")
     return cleaned
+
+
+#: no wall of a room's layout lies farther than this from its camera
+MAX_LAYOUT_DISTANCE_M = 500.0
+
+
+def _near(points: np.ndarray, source: str, what: str) -> None:
+    farthest = float(np.hypot(points[..., 0], points[..., 1]).max(initial=0.0))
+    if farthest > MAX_LAYOUT_DISTANCE_M:
+        raise InputError(
+            f"{source}: {what} lies {farthest:.3g} m from the camera; a room's layout lies "
+            f"within {MAX_LAYOUT_DISTANCE_M:g} m (check the coordinates and the scale)",
+            "invalid_layout",
+        )
 
 
 def _orient_wdo(kind: str, a: np.ndarray, b: np.ndarray, room: Polygon | None, **heights) -> WDO:
@@ -85,7 +100,7 @@ def room_layout_from_zind(
     try:
         layout = record[layout_key]
         vertices = np.asarray(layout["vertices"], dtype=np.float64).reshape(-1, 2)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise TourError(f"{where}: missing or malformed 'vertices' (a list of [x, y])") from None
     finite(vertices, where, "vertices")
     polygon = _clean_polygon(cv.zind_local_to_pano(vertices, unit_m), where)
@@ -111,12 +126,13 @@ def room_layout_from_zind(
             )
         except InputError:
             raise
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise TourError(
                 f"{where}: '{key}' must hold 3 points per object (two ends and [bottom, top])"
             ) from None
         for ends_and_heights in triples:
             a, b = cv.zind_local_to_pano(ends_and_heights[:2], unit_m)
+            _near(np.array([a, b]), where, f"an end of one of its '{key}'")
             if np.linalg.norm(b - a) < 1e-3:  # a repeated vertex: no width, nothing to align
                 continue
             bottom, top = ends_and_heights[2]
@@ -139,6 +155,10 @@ def room_layout_from_zind(
 def read_json(path: Path, expected: str) -> object:
     """A layout file's JSON, or a TourError naming the file and what was ``expected``."""
     return load_layout_json(path.read_bytes(), str(path), expected)
+
+
+#: how far outside [0, 1] a W/D/O's normalised column may lie (rounding at the seam)
+U_TOLERANCE = 0.01
 
 
 def room_layout_from_horizon_net(
@@ -180,13 +200,15 @@ def room_layout_from_horizon_net_document(
         features = predictions["wall_features"]
         if not isinstance(features, dict):
             raise TypeError("wall_features")
-    except (KeyError, TypeError, ValueError) as error:
+    except (KeyError, TypeError, ValueError, OverflowError) as error:
         raise TourError(
             f"{path}: not in HorizonNet prediction format (missing or malformed {error}); "
             "expected predictions.room_shape.raw_predictions.floor_boundary etc."
         ) from None
-    if width <= 0 or height <= 0:
-        raise TourError(f"{path}: image_width and image_height must be positive")
+    if not (0 < width <= 65536 and 0 < height <= 32768):
+        raise TourError(
+            f"{path}: image_width and image_height must be positive, at most 65536 x 32768"
+        )
     if rows.shape != (width,) or uncertainty.shape != (width,):
         raise TourError(
             f"{path}: floor_boundary and floor_boundary_uncertainty need {width} values (image_width)"
@@ -195,6 +217,12 @@ def room_layout_from_horizon_net_document(
         raise TourError(
             f"{path}: floor_boundary and floor_boundary_uncertainty must be finite numbers "
             "(found NaN or infinity)"
+        )
+    if rows.min() < -1.0 or rows.max() > height:
+        raise InputError(
+            f"{path}: floor_boundary rows must lie in the image (0 to image_height {height}), "
+            f"got {rows.min():g} to {rows.max():g}",
+            "invalid_layout",
         )
     u = (np.arange(width) + 0.5) / width
     v = (rows + 0.5) / height
@@ -217,10 +245,16 @@ def room_layout_from_horizon_net_document(
         for extent in extents:
             try:
                 u_ends = [float(x) for x in extent]
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 u_ends = []
             if len(u_ends) != 2 or not np.all(np.isfinite(u_ends)):
                 raise TourError(f"{path}: wall_features.{kind} entries must be [u_start, u_end]")
+            if not all(-U_TOLERANCE <= u <= 1.0 + U_TOLERANCE for u in u_ends):
+                raise InputError(
+                    f"{path}: wall_features.{kind} has [{u_ends[0]:g}, {u_ends[1]:g}]; extents "
+                    "are image columns normalised to [0, 1]",
+                    "invalid_layout",
+                )
             ends = []
             for u_end in u_ends:
                 column = float(np.clip(u_end, 0.0, 1.0)) * width - 0.5

@@ -89,9 +89,11 @@ def zind_panos(data: object, path: Path) -> list[tuple[str, str, dict]]:
             for partial, panos in _items(partials, path, f"merger/{floor}/{complete}"):
                 where = f"merger/{floor}/{complete}/{partial}"
                 for pano_name, record in _items(panos, path, where):
-                    if not isinstance(record, dict) or "image_path" not in record:
+                    image_path = record.get("image_path") if isinstance(record, dict) else None
+                    if not isinstance(image_path, str) or not image_path.strip():
                         raise TourError(
-                            f"{path}: merger/{floor}/{complete}/{partial}/{pano_name} has no image_path"
+                            f"{path}: merger/{floor}/{complete}/{partial}/{pano_name} has no "
+                            "image_path (the pano's image, as a string)"
                         )
                     out.append((floor, f"{complete}/{partial}", record))
     return out
@@ -126,7 +128,7 @@ def zind_pose(record: dict, scale_m: float, path: Path, pano_id: str) -> tuple[n
         unit_m = number(transform["scale"], where, "scale") * scale_m
     except InputError:
         raise
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise TourError(
             f"{where}: missing or malformed (rotation, translation [x, y] and scale)"
         ) from None
@@ -140,10 +142,11 @@ def read_zind(path: Path) -> dict:
 
 
 def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth:
-    scales = data.get("scale_meters_per_coordinate") or {}
+    records = zind_panos(data, path)  # first: it says what a zind_data.json must be
+    scales = _scales(data, str(path))
     wTi, complete, room_of, heights = {}, {}, {}, {}
     scale_m = None
-    for floor, room, record in zind_panos(data, path):
+    for floor, room, record in records:
         pano_id = Path(record["image_path"]).stem
         if pano_id not in pano_ids:
             continue
@@ -154,7 +157,7 @@ def zind_ground_truth(data: dict, path: Path, pano_ids: set[str]) -> GroundTruth
         try:
             vertices = np.asarray(record["layout_complete"]["vertices"], dtype=np.float64)
             vertices = vertices.reshape(-1, 2)
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise TourError(f"{path}: pano {pano_id}: layout_complete is malformed") from None
         finite(vertices, f"{path}: pano {pano_id}: layout_complete", "vertices")
         complete[pano_id] = cv.transform_points(
@@ -172,15 +175,21 @@ def check_zind_document(document: object, name: str) -> None:
     ``layout_raw`` and its pose, where it has them); ``name`` names the file in messages."""
     path = Path(name)
     records = zind_panos(document, path)
-    scales = document.get("scale_meters_per_coordinate") or {}  # type: ignore[union-attr]
-    if not isinstance(scales, dict):
-        raise InputError(f"{name}: scale_meters_per_coordinate must be an object", "invalid_layout")
+    scales = _scales(document, name)
     for floor, _, record in records:
         pano_id = Path(str(record["image_path"])).stem
         if "layout_raw" in record:
             room_layout_from_zind(record, pano_id, "layout_raw", 1.0, path)
         if "floor_plan_transformation" in record and scales.get(floor) is not None:
             zind_pose(record, number(scales[floor], f"{name}: {floor}", "scale"), path, pano_id)
+
+
+def _scales(document: dict, name: str) -> dict:
+    """A zind_data.json's ``scale_meters_per_coordinate`` (floor -> meters per unit)."""
+    scales = document.get("scale_meters_per_coordinate") or {}
+    if not isinstance(scales, dict):
+        raise InputError(f"{name}: scale_meters_per_coordinate must be an object", "invalid_layout")
+    return scales
 
 
 def check_horizon_net_document(document: object, name: str) -> None:

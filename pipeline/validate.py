@@ -214,10 +214,15 @@ def finite(values: np.ndarray, where: str, what: str) -> np.ndarray:
 
 def number(value: object, where: str, what: str) -> float:
     """A finite JSON number (not a string, a list or a bool)."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise InputError(f"{where}: {what} must be a finite number, got {value!r}",
+    try:
+        number = float(value) if isinstance(value, int | float) else math.nan
+    except OverflowError:  # an integer too large for a float
+        number = math.inf
+    if isinstance(value, bool) or not math.isfinite(number):
+        shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:40]}..."
+        raise InputError(f"{where}: {what} must be a finite number, got {shown}",
                          "invalid_layout")  # fmt: skip
-    return float(value)
+    return number
 
 
 def load_layout_json(data: bytes | str, where: str, expected: str) -> object:
