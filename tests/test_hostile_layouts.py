@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 import json
 import random
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -79,16 +78,13 @@ def test_randomly_broken_layout_files_are_refused_naming_the_file(tmp_path: Path
     document = json.loads((original / target).read_text())
     rng = random.Random(7)
     refused = 0
-    for trial in range(60):
-        tour_dir = tmp_path / f"t{trial}"
-        shutil.copytree(original, tour_dir)
-        (tour_dir / target).write_text(json.dumps(_mutated(document, rng)))
+    for _ in range(200):
+        (original / target).write_text(json.dumps(_mutated(document, rng)))
         try:
-            tour = load_tour(tour_dir, source)
+            tour = load_tour(original, source)
         except TourError as error:
             assert target.name in str(error), error
             refused += 1
         else:
             _check_accepted(tour)
-        shutil.rmtree(tour_dir)
-    assert refused >= 20, "the mutations must reach the checks"
+    assert refused >= 60, "the mutations must reach the checks"

@@ -60,7 +60,8 @@ def test_scores_right_alignments_high_and_wrong_ones_low(verifier, tmp_path):
     hypotheses = generate(tour.pano_ids, tour.layouts)
     labels = hypothesis_labels(hypotheses, tour)
     assert labels.sum() >= 5 and (~labels).sum() >= 50
-    scores = verifier.score(hypotheses, tour, render_tour_bevs(tour))
+    bevs = render_tour_bevs(tour)
+    scores = verifier.score(hypotheses, tour, bevs)
     accepted = scores >= verifier.classification_threshold
     recall = accepted[labels].mean()
     false_positive_rate = accepted[~labels].mean()
@@ -76,7 +77,6 @@ def test_scores_right_alignments_high_and_wrong_ones_low(verifier, tmp_path):
 
     # score() maps the views' bytes through a lookup table; score_inputs() takes the [0, 1]
     # views that training sees. Both must give the model the same numbers.
-    bevs = render_tour_bevs(tour)
     part = hypotheses.subset(np.arange(40))
     views = verifier_inputs(part, bevs, verifier.card.size, verifier.card.resolution_m,
                             verifier.card.channels, layouts=tour.layouts)  # fmt: skip
