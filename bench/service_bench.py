@@ -160,7 +160,8 @@ def reconstruct_cli(tour: Path, folder: Path) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "reconstruct", str(tour), "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "pipeline.cli", "reconstruct", str(tour), "--out", str(out), "--quiet",
+         "--jobs", "1"],
         cwd=ROOT, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
     )  # fmt: skip
     wall = time.perf_counter() - start

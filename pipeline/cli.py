@@ -77,6 +77,9 @@ def _reconstruct(args: argparse.Namespace) -> int:
     except (ValidationError, ValueError) as error:
         print(f"panoplan reconstruct: invalid option: {error}", file=sys.stderr)
         return 2
+    if args.jobs is not None and args.jobs < 1:
+        print("panoplan reconstruct: invalid option: --jobs must be at least 1", file=sys.stderr)
+        return 2
     progress = StageProgress(enabled=not args.quiet)
     try:
         report = reconstruct(
@@ -86,6 +89,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
             progress=progress,
             resume=args.resume,
             decisions=args.decisions,
+            processes=args.jobs,
         )
     finally:
         progress.close()
@@ -179,6 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="an alignments.json of this run (e.g. OUT/alignments.json once annotated) whose "
         "accept / reject decisions override the verifier; with --resume only the assembly, "
         "the pose graph, stitching and export run again",
+    )
+    rec.add_argument(
+        "--jobs",
+        type=int,
+        help="processes verification may use (default: every core this process may run on)",
     )
     rec.add_argument("--quiet", action="store_true", help="no progress bars")
     rec.set_defaults(func=_reconstruct)

@@ -12,6 +12,8 @@ the first unfinished stage. Big arrays stay on disk, never in a broker message.
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,7 +22,17 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import assemble, bev, export, hypotheses, posegraph, stitch, verifiers, verify
+from pipeline import (
+    assemble,
+    bev,
+    export,
+    hypotheses,
+    parallel,
+    posegraph,
+    stitch,
+    verifiers,
+    verify,
+)
 from pipeline.data import TourError
 from pipeline.files import atomic_write_json
 from pipeline.options import ReconstructOptions
@@ -109,6 +121,8 @@ class StageInputs:
     options: ReconstructOptions
     report: Callable[[float], None]
     assemble_settings: assemble.AssembleSettings | None = None
+    #: processes a stage may fork to use more cores (verification only)
+    processes: int = 1
 
     def load(self, name: str) -> Any:
         """An earlier stage's output; only those the stage declares (and the run's timings)."""
@@ -137,16 +151,32 @@ def _hypotheses(given: StageInputs) -> Any:
     return hypotheses.generate(tour.pano_ids, tour.layouts, progress=given.report)
 
 
+#: Fewer hypotheses than this per process are verified in one process: forking, and each
+#: child's own verifier, would cost more than they save.
+MIN_HYPOTHESES_PER_PROCESS = 200
+
+
 def _verify(given: StageInputs) -> Any:
-    tour = given.load("layout")
-    return verify.score_hypotheses(
-        verifiers.make_verifier(given.options),
-        given.load("hypotheses"),
-        tour,
-        given.load("bev"),
-        threshold=given.options.threshold,
-        progress=given.report,
-    )
+    tour, hypotheses, bevs = given.load("layout"), given.load("hypotheses"), given.load("bev")
+    options = given.options
+    processes = min(given.processes, len(hypotheses) // MIN_HYPOTHESES_PER_PROCESS)
+    if processes <= 1:
+        return verify.score_hypotheses(verifiers.make_verifier(options), hypotheses, tour, bevs,
+                                       threshold=options.threshold, progress=given.report)  # fmt: skip
+    # Every pano's views read before the fork: the children share them.
+    bevs = {pano_id: bevs[pano_id] for pano_id in bevs}
+    bounds = np.linspace(0, len(hypotheses), processes + 1).astype(int)
+    start = time.perf_counter()
+
+    def part(k: int, report: Callable[[float], None]) -> verify.ScoredHypotheses:
+        # Its own verifier, one thread: an onnxruntime session is not shared across a fork.
+        verifier = verifiers.make_verifier(options, threads=1)
+        slice_k = hypotheses.subset(np.arange(bounds[k], bounds[k + 1]))
+        return verify.score_hypotheses(verifier, slice_k, tour, bevs, threshold=options.threshold,
+                                       progress=report)  # fmt: skip
+
+    joined = verify.join_scored(parallel.map_forked(part, processes, processes, given.report))
+    return dataclasses.replace(joined, seconds=time.perf_counter() - start)
 
 
 def _assemble(given: StageInputs) -> Any:
@@ -246,9 +276,11 @@ def run_stage(
     options: ReconstructOptions,
     progress: Progress = _no_progress,
     assemble_settings: assemble.AssembleSettings | None = None,
+    processes: int = 1,
 ) -> StageResult:
     """Run one stage from the outputs of the previous ones, and save its output.
-    ``assemble_settings``: other search settings than the chosen ones (for benchmarks)."""
+    ``assemble_settings``: other search settings than the chosen ones (for benchmarks);
+    ``processes``: how many a stage may fork to use more cores."""
     if stage not in STAGE:
         raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
     declared = STAGE[stage]
@@ -261,7 +293,9 @@ def run_stage(
     missing = [name for name in declared.inputs if not workspace.done(name)]
     if missing:
         raise RuntimeError(f"stage {stage} needs {', '.join(missing)} first ({workspace.work_dir})")
-    given = StageInputs(declared, Path(tour_dir), workspace, options, report, assemble_settings)
+    given = StageInputs(
+        declared, Path(tour_dir), workspace, options, report, assemble_settings, processes
+    )
     value = declared.run(given)
     seconds = time.perf_counter() - start
     result = StageResult(stage, seconds, declared.count(value))
@@ -332,6 +366,11 @@ def apply_decisions(workspace: Workspace, decisions: np.ndarray) -> None:
         workspace.path(stage).unlink(missing_ok=True)
 
 
+def available_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
 def reconstruct(
     tour_dir: Path | str,
     out_dir: Path | str,
@@ -339,15 +378,18 @@ def reconstruct(
     progress: Progress = _no_progress,
     resume: bool = False,
     decisions: Path | str | None = None,
+    processes: int | None = None,
 ) -> dict:
     """Run every stage; returns the report (also written to OUT_DIR/report.json).
 
     The tour is validated before anything is written, so bad input leaves OUT_DIR untouched.
     ``decisions``: an ``alignments.json`` of the same run whose accept / reject decisions
     override the verifier in the pose graph (with ``resume``, only the stages from the pose
-    graph on run again).
+    graph on run again). ``processes``: how many the run may use (default: the cores this
+    process may run on).
     """
     options = options or ReconstructOptions()
+    processes = processes or available_cores()
     workspace = Workspace(Path(out_dir))
     if resume and workspace.done("options") and workspace.load("options") != options:
         raise TourError(
@@ -361,7 +403,7 @@ def reconstruct(
             )
         if resume and workspace.done(stage):
             continue
-        run_stage(stage, tour_dir, workspace, options, progress)
+        run_stage(stage, tour_dir, workspace, options, progress, processes=processes)
         if stage == "layout" and not resume:
             # Only now, with the input validated, drop what an earlier run left.
             workspace.clear(keep=("layout", "timings"))

@@ -12,20 +12,17 @@ there); the child also dies with its parent (PR_SET_PDEATHSIG).
 
 from __future__ import annotations
 
-import ctypes
 import os
-import pickle
 import select
 import signal
-import struct
 import threading
 import time
 from collections.abc import Callable
 from typing import TypeVar
 
-T = TypeVar("T")
+from pipeline.parallel import die_with_parent, read_frames, send_frame
 
-PR_SET_PDEATHSIG = 1
+T = TypeVar("T")
 
 
 class Stopped(Exception):
@@ -44,41 +41,23 @@ class ChildDied(RuntimeError):
     """The child ended without an answer (killed from outside, or out of memory)."""
 
 
-def _send(pipe, frame: tuple) -> None:  # noqa: ANN001
-    data = pickle.dumps(frame)
-    pipe.write(struct.pack("!Q", len(data)) + data)
-    pipe.flush()
-
-
 def _child(work: Callable[[Callable[..., None]], object], write_fd: int) -> None:
     with os.fdopen(write_fd, "wb") as pipe:
         try:
             for name in ("SIGTERM", "SIGINT", "SIGQUIT", "SIGUSR1"):
                 signal.signal(getattr(signal, name), signal.SIG_DFL)
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+            die_with_parent()
             answer: tuple[str, object] = (
                 "value",
-                work(lambda *args: _send(pipe, ("progress", args))),
+                work(lambda *args: send_frame(pipe, ("progress", args))),
             )
         except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent
             answer = ("error", error)
         try:
-            _send(pipe, answer)
+            send_frame(pipe, answer)
         except Exception:  # noqa: BLE001 - an unpicklable value or exception
             kind, value = answer
-            _send(pipe, ("error", RuntimeError(f"{type(value).__name__}: {value}")))
-
-
-def _frames(buffer: bytearray) -> list[tuple]:
-    """Whole frames at the front of ``buffer``, removed from it."""
-    frames = []
-    while len(buffer) >= 8:
-        (size,) = struct.unpack("!Q", buffer[:8])
-        if len(buffer) < 8 + size:
-            break
-        frames.append(pickle.loads(bytes(buffer[8 : 8 + size])))
-        del buffer[: 8 + size]
-    return frames
+            send_frame(pipe, ("error", RuntimeError(f"{type(value).__name__}: {value}")))
 
 
 def run_isolated(
@@ -112,7 +91,7 @@ def run_isolated(
                 if not data:
                     break  # the child closed its end without an answer
                 buffer += data
-                for frame in _frames(buffer):
+                for frame in read_frames(buffer):
                     if frame[0] == "progress":
                         if on_progress is not None:
                             on_progress(*frame[1])

@@ -47,7 +47,9 @@ def default_verifier_name(options: ReconstructOptions, default_model: Path = DEF
     return "onnx" if options.model is not None or default_model.is_file() else "geometric"
 
 
-def make_verifier(options: ReconstructOptions) -> Verifier:
+def make_verifier(options: ReconstructOptions, threads: int | None = None) -> Verifier:
+    """The options' verifier; ``threads``: a learned model's onnxruntime threads (default:
+    ``OMP_NUM_THREADS``, else every core)."""
     name = options.verifier or default_verifier_name(options)
     if name == "oracle":
         from pipeline.verifiers.oracle import OracleVerifier
@@ -59,4 +61,4 @@ def make_verifier(options: ReconstructOptions) -> Verifier:
         return GeometricVerifier()
     from pipeline.verifiers.onnx import OnnxVerifier
 
-    return OnnxVerifier(Path(options.model) if options.model else DEFAULT_MODEL)
+    return OnnxVerifier(Path(options.model) if options.model else DEFAULT_MODEL, threads=threads)
