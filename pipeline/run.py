@@ -160,7 +160,7 @@ def _verify(given: StageInputs) -> Any:
     tour, hypotheses, bevs = given.load("layout"), given.load("hypotheses"), given.load("bev")
     options = given.options
     processes = min(given.processes, len(hypotheses) // MIN_HYPOTHESES_PER_PROCESS)
-    if processes <= 1:
+    if processes <= 1 or options.verifier == "oracle":  # the oracle is faster than a fork
         return verify.score_hypotheses(verifiers.make_verifier(options), hypotheses, tour, bevs,
                                        threshold=options.threshold, progress=given.report)  # fmt: skip
     # Every pano's views read before the fork: the children share them.
