@@ -165,18 +165,22 @@ def _verify(given: StageInputs) -> Any:
                                        threshold=options.threshold, progress=given.report)  # fmt: skip
     # Every pano's views read before the fork: the children share them.
     bevs = {pano_id: bevs[pano_id] for pano_id in bevs}
-    bounds = np.linspace(0, len(hypotheses), processes + 1).astype(int)
     start = time.perf_counter()
 
     def part(k: int, report: Callable[[float], None]) -> verify.ScoredHypotheses:
         # Its own verifier, one thread: an onnxruntime session is not shared across a fork.
         verifier = verifiers.make_verifier(options, threads=1)
-        slice_k = hypotheses.subset(np.arange(bounds[k], bounds[k + 1]))
-        return verify.score_hypotheses(verifier, slice_k, tour, bevs, threshold=options.threshold,
-                                       progress=report)  # fmt: skip
+        return verify.score_hypotheses(verifier, _slice(hypotheses, k, processes), tour, bevs,
+                                       threshold=options.threshold, progress=report)  # fmt: skip
 
     joined = verify.join_scored(parallel.map_forked(part, processes, processes, given.report))
     return dataclasses.replace(joined, seconds=time.perf_counter() - start)
+
+
+def _slice(all_hypotheses: hypotheses.Hypotheses, part: int, parts: int) -> hypotheses.Hypotheses:
+    """The ``part``-th of ``parts`` contiguous slices of the hypotheses."""
+    bounds = np.linspace(0, len(all_hypotheses), parts + 1).astype(int)
+    return all_hypotheses.subset(np.arange(bounds[part], bounds[part + 1]))
 
 
 def _assemble(given: StageInputs) -> Any:
@@ -322,9 +326,7 @@ def verify_chunk(
     """Score one slice of the hypotheses (for fanning out); returns how many were scored.
     ``progress`` hears the fraction of this slice done."""
     tour = workspace.load("layout")
-    all_hypotheses = workspace.load("hypotheses")
-    bounds = np.linspace(0, len(all_hypotheses), n_chunks + 1).astype(int)
-    part = all_hypotheses.subset(np.arange(bounds[chunk], bounds[chunk + 1]))
+    part = _slice(workspace.load("hypotheses"), chunk, n_chunks)
     scored = verify.score_hypotheses(
         verifiers.make_verifier(options),
         part,
