@@ -215,14 +215,14 @@ def finite(values: np.ndarray, where: str, what: str) -> np.ndarray:
 def number(value: object, where: str, what: str) -> float:
     """A finite JSON number (not a string, a list or a bool)."""
     try:
-        number = float(value) if isinstance(value, int | float) else math.nan
+        converted = float(value) if isinstance(value, int | float) else math.nan
     except OverflowError:  # an integer too large for a float
-        number = math.inf
-    if isinstance(value, bool) or not math.isfinite(number):
+        converted = math.inf
+    if isinstance(value, bool) or not math.isfinite(converted):
         shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:40]}..."
         raise InputError(f"{where}: {what} must be a finite number, got {shown}",
                          "invalid_layout")  # fmt: skip
-    return number
+    return converted
 
 
 def load_layout_json(data: bytes | str, where: str, expected: str) -> object:
