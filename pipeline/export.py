@@ -529,6 +529,7 @@ def build_report(
             "annotator_rejected": _count(poses.decisions, REJECT),
             "error_before": round(poses.error_before, 6),
             "error_after": round(poses.error_after, 6),
+            "wall_thickness": poses.wall_thickness,
         },
         "assembly": None
         if assembly is None

@@ -30,8 +30,12 @@ AXIS_REFINE_RAD = np.deg2rad(4.0)
 #: the wall. Annotated layouts trace wall faces, so b is pushed back by a typical
 #: interior wall (2x4 studs and drywall, about 0.12 m). Openings are often no wall
 #: at all (one open space split into partial rooms) and predicted layouts carry
-#: their own boundary bias, so those get no offset.
+#: their own boundary bias, so those get no offset. A prior: the posegraph stage
+#: measures the tour's own (``pipeline.walls``).
 WALL_THICKNESS_M = {("gt", "door"): 0.12}
+#: An annotated opening with this much of its wall on both sides, in both rooms, is a
+#: passage through a wall, not the line between two parts of one open space.
+WALL_BESIDE_OPENING_M = 0.15
 
 
 @dataclass
@@ -203,3 +207,75 @@ def generate(
         if progress is not None:
             progress((ia + 1) / n)
     return Hypotheses.concatenate(parts, list(pano_ids))
+
+
+def _wall_beside(layout: RoomLayout, wdo) -> bool:
+    """Does ``wdo`` lie on one edge of the room's outline that goes on past both its ends?"""
+    start, end = np.asarray(wdo.start, float), np.asarray(wdo.end, float)
+    ring = np.vstack([layout.polygon, layout.polygon[:1]])
+    for p, q in zip(ring[:-1], ring[1:], strict=True):
+        length = float(np.linalg.norm(q - p))
+        if length < 1e-6:
+            continue
+        unit = (q - p) / length
+        normal = np.array([-unit[1], unit[0]])
+        if max(abs((start - p) @ normal), abs((end - p) @ normal)) > 0.05:
+            continue
+        along = sorted(((start - p) @ unit, (end - p) @ unit))
+        if along[0] >= WALL_BESIDE_OPENING_M and along[1] <= length - WALL_BESIDE_OPENING_M:
+            return True
+    return False
+
+
+def wall_thickness_rows(
+    hypotheses: Hypotheses, layouts: dict[str, RoomLayout]
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The cross-wall hypotheses whose rooms' layouts trace the wall's two faces: doors of
+    a source with a prior (``WALL_THICKNESS_M``) and that source's openings through a wall
+    (``WALL_BESIDE_OPENING_M``). Their indices, the offset each assumes now, the prior
+    (the largest, for sources that differ), and pano a's outward wall normal at its
+    W/D/O (in a's frame)."""
+    rows, assumed, outward = [], [], []
+    priors = [0.0]
+    beside: dict[tuple[str, int], bool] = {}
+
+    def through_wall(pid: str, index: int) -> bool:
+        if (pid, index) not in beside:
+            beside[(pid, index)] = _wall_beside(layouts[pid], layouts[pid].wdos[index])
+        return beside[(pid, index)]
+
+    for k in np.flatnonzero(hypotheses.rotation_case == 180):
+        a = hypotheses.pano_ids[hypotheses.pano_a[k]]
+        b = hypotheses.pano_ids[hypotheses.pano_b[k]]
+        source, kind = layouts[a].source, str(hypotheses.wdo_type[k])
+        if layouts[b].source != source or (source, "door") not in WALL_THICKNESS_M:
+            continue
+        if kind == "opening":
+            if not (through_wall(a, hypotheses.wdo_a[k]) and through_wall(b, hypotheses.wdo_b[k])):
+                continue
+        elif kind != "door":
+            continue
+        wdo = layouts[a].wdos[hypotheses.wdo_a[k]]
+        direction = np.asarray(wdo.end, float) - np.asarray(wdo.start, float)
+        direction /= max(float(np.linalg.norm(direction)), 1e-9)
+        rows.append(k)
+        assumed.append(WALL_THICKNESS_M.get((source, kind), 0.0))
+        priors.append(WALL_THICKNESS_M[(source, "door")])
+        outward.append((direction[1], -direction[0]))
+    return (
+        np.array(rows, int),
+        np.array(assumed, float),
+        max(priors),
+        np.array(outward, float).reshape(-1, 2),
+    )
+
+
+def with_wall_thickness(
+    hypotheses: Hypotheses, layouts: dict[str, RoomLayout], thickness_m: float
+) -> Hypotheses:
+    """A copy whose hypotheses through a wall (``wall_thickness_rows``) assume it
+    ``thickness_m`` thick."""
+    rows, assumed, _, outward = wall_thickness_rows(hypotheses, layouts)
+    out = hypotheses.subset(np.arange(len(hypotheses)))  # a copy of every row
+    out.aTb[rows, :2] += (thickness_m - assumed)[:, None] * outward
+    return out

@@ -100,6 +100,8 @@ class PoseGraphResult:
     refused_clashes: int = 0  # edges refused because their join put a wall through free floor
     decisions: np.ndarray | None = None  # the annotator's word per hypothesis, as given
     notes: list[str] = field(default_factory=list)
+    #: the interior wall thickness the cross-wall doors assumed (``walls.WallThickness``)
+    wall_thickness: dict | None = None
 
 
 def _mean_pose(poses: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from pipeline import (
     stitch,
     verifiers,
     verify,
+    walls,
 )
 from pipeline.data import TourError
 from pipeline.files import atomic_write_json
@@ -200,19 +201,27 @@ def _assemble(given: StageInputs) -> Any:
 
 def _posegraph(given: StageInputs) -> Any:
     tour, scored, assembly = given.load("layout"), given.load("verify"), given.load("assemble")
-    return posegraph.estimate_poses(
-        tour.pano_ids,
-        given.load("hypotheses"),
-        scored.scores,
-        scored.threshold,
-        progress=given.report,
-        # the threshold's way: a clash-free forest of the passing hypotheses
-        rooms=posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids])
+    # the threshold's way: a clash-free forest of the passing hypotheses
+    rooms = (
+        posegraph.RoomShapes.of([tour.layouts[pid] for pid in tour.pano_ids])
         if assembly is None
-        else None,
-        decisions=given.decisions(),
-        selected=None if assembly is None else assembly.selected,
+        else None
     )
+    decisions = given.decisions()
+
+    def place(chosen: hypotheses.Hypotheses, final: bool) -> posegraph.PoseGraphResult:
+        return posegraph.estimate_poses(
+            tour.pano_ids,
+            chosen,
+            scored.scores,
+            scored.threshold,
+            progress=given.report if final else None,
+            rooms=rooms,
+            decisions=decisions,
+            selected=None if assembly is None else assembly.selected,
+        )
+
+    return walls.place_fitting_walls(given.load("hypotheses"), tour.layouts, place)
 
 
 def _stitch(given: StageInputs) -> Any:
