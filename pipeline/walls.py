@@ -45,11 +45,11 @@ PARALLEL_COS = float(np.cos(np.deg2rad(5.0)))
 PROBE_STEP_M = 0.05
 #: A facing gap this far from the fit (meters) counts for nothing.
 TUKEY_M = 0.04
-#: ... and at least this many pano pairs' walls must agree.
-MIN_PAIRS = 2
-#: Meters of facing wall, weighted by how little the offsets set their gap, below which
-#: the prior is kept.
+#: The estimate replaces the prior where the facing walls that agree with it add up to
+#: this many meters (each weighted by how little the offsets set its gap), from at least
+#: ``MIN_PAIRS`` pairs of panos.
 MIN_EVIDENCE_M = 1.5
+MIN_PAIRS = 2
 THICKNESS_RANGE_M = (0.05, 0.35)
 
 
