@@ -1,7 +1,8 @@
 """Whole-floor assembly on ZInD-sized synthetic floors: IoU, localization, time per setting.
 
     python bench/floor_assembly.py [--split val|test] [--tours 20] [--layouts gt horizon_net]
-        [--assembly floor threshold] [--settings '{"door_penalty": 1.0}'] [--out bench/out/floors]
+        [--assembly floor threshold] [--settings '{"door_penalty": 1.0}'] [--model FILE --tag T]
+        [--out bench/out/floors]
 
 The floors are ``panoplan synth --zind-like`` homes (18-25 rooms, 26-40 panos, closets,
 hallways, twin rooms, one door width), furnished or not and with calibrated layout noise
@@ -79,11 +80,13 @@ def main() -> int:
     parser.add_argument("--layouts", nargs="+", default=["gt", "horizon_net"])
     parser.add_argument("--assembly", nargs="+", default=["floor", "threshold"])
     parser.add_argument("--settings", type=json.loads, default={})
+    parser.add_argument("--model", help="verifier model file (default: the shipped one)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "floors")
     parser.add_argument(
         "--tag",
         default="",
-        help="names this run's outputs, so that runs of other settings can share OUT",
+        help="names this run's outputs, so that runs of other settings (or, with --model, of"
+        " another verifier) can share OUT",
     )
     args = parser.parse_args()
     settings = replace(AssembleSettings(), **args.settings)
@@ -94,8 +97,8 @@ def main() -> int:
         if not (tour / "zind_data.json").is_file():
             generate_tour(tour, floor_options(seed))
         for layouts in args.layouts:
-            base = args.out / f"run_{seed}_{layouts}"
-            options = ReconstructOptions(layouts=layouts, verifier="onnx")
+            base = args.out / f"run_{seed}_{layouts}{args.tag if args.model else ''}"
+            options = ReconstructOptions(layouts=layouts, verifier="onnx", model=args.model)
             if not Workspace(base).done("verify"):
                 reconstruct(tour, base, options)
             for assembly in args.assembly:

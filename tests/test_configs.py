@@ -41,3 +41,17 @@ def test_a_bad_config_is_refused_naming_the_field(tmp_path: Path) -> None:
     (tmp_path / "loop.json").write_text(json.dumps({"base": "loop.json"}))
     with pytest.raises(ConfigError, match="comes back to itself"):
         load_config(tmp_path / "loop.json")
+
+
+def test_zind_like_training_tours_are_drawn_as_hard_as_real_homes() -> None:
+    from pipeline.training.dataset import synth_options, tour_seeds
+
+    data = load_config(Path(__file__).resolve().parents[1] / "configs" / "verifier_zind_like.json")[
+        "data"
+    ]
+    seeds = tour_seeds(data)
+    extra = list(range(720000, 720040))
+    assert seeds["train"][-len(extra) :] == extra and not set(seeds["val"]) & set(extra)
+    hard, usual = synth_options(extra[0], data), synth_options(seeds["train"][0], data)
+    assert hard.rooms >= 18 and hard.twin_share > 0 and hard.door_width_m is not None
+    assert usual.rooms <= 10 and usual.twin_share == 0 and usual.door_width_m is None

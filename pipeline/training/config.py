@@ -24,13 +24,19 @@ class _Strict(BaseModel):
 # ------------------------------------------------------------------ verifier
 
 
+class SeedRange(_Strict):
+    first_seed: int = Field(ge=0)
+    tours: int = Field(gt=0)
+
+
 class VerifierData(_Strict):
     cache_dir: str
     train_tours: int = Field(gt=0)
     val_tours: int = Field(gt=0)
     first_seed: int = Field(ge=0)
     val_first_seed: int | None = Field(None, ge=0)
-    extra_train: list[Any] | None = None
+    extra_train: SeedRange | None = None
+    zind_like_train: SeedRange | None = None
     rooms: tuple[int, int]
     panos_per_room: tuple[int, int]
     furnished_fraction: float = Field(ge=0, le=1)

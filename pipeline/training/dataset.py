@@ -69,18 +69,29 @@ def tour_seeds(data: dict) -> dict[str, list[int]]:
         train += list(
             range(int(extra["first_seed"]), int(extra["first_seed"]) + int(extra["tours"]))
         )
+    train += _zind_like_seeds(data)
     val = list(range(first_val, first_val + n_val))
     assert not set(train) & set(val), "training and held-out tours must be disjoint"
     return {"train": train, "val": val}
 
 
+def _zind_like_seeds(data: dict) -> list[int]:
+    """Training tours drawn as hard as real homes (``data.zind_like_train``: first seed and
+    count), with every other setting of the data recipe."""
+    extra = data.get("zind_like_train")
+    if not extra:
+        return []
+    first = int(extra["first_seed"])
+    return list(range(first, first + int(extra["tours"])))
+
+
 def synth_options(seed: int, data: dict):
-    from pipeline.synth.generate import SynthOptions
+    from pipeline.synth.generate import SynthOptions, zind_like
 
     # Per-tour variety (size, furniture, noise level) drawn from the tour's seed.
     rng = np.random.default_rng([seed, 77])
     rooms = int(rng.integers(data["rooms"][0], data["rooms"][1] + 1))
-    return SynthOptions(
+    options = SynthOptions(
         seed=seed,
         rooms=rooms,
         panos_per_room=tuple(data["panos_per_room"]),
@@ -89,6 +100,7 @@ def synth_options(seed: int, data: dict):
         furnished=bool(rng.random() < float(data["furnished_fraction"])),
         layout_noise=float(rng.uniform(*data["layout_noise"])),
     )
+    return zind_like(options) if seed in _zind_like_seeds(data) else options
 
 
 def _perturbed(
