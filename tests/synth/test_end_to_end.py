@@ -17,6 +17,7 @@ from pipeline.synth.generate import SynthOptions, generate_tour
 # (seed, rooms). Seeds are fixed, not picked: a failing one is a finding.
 CASES = [(0, 4), (1, 5), (2, 6), (3, 7), (4, 8), (5, 9), (6, 5), (7, 6)]
 
+
 @pytest.mark.parametrize("seed,rooms", CASES)
 def test_gt_layouts_and_oracle_rebuild_the_floor(tmp_path, seed, rooms):
     tour = tmp_path / "tour"
