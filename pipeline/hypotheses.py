@@ -227,19 +227,31 @@ def _wall_beside(layout: RoomLayout, wdo) -> bool:
     return False
 
 
-def wall_thickness_rows(
-    hypotheses: Hypotheses, layouts: dict[str, RoomLayout]
-) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """The cross-wall hypotheses whose rooms' layouts trace the wall's two faces: doors of
-    a source with a prior (``WALL_THICKNESS_M``) and that source's openings through a wall
-    (``WALL_BESIDE_OPENING_M``). Their indices, the offset each assumes now, the prior
-    (the largest, for sources that differ), and pano a's outward wall normal at its
-    W/D/O (in a's frame)."""
+@dataclass(frozen=True)
+class ThroughWall:
+    """The cross-wall hypotheses whose rooms' layouts trace the wall's two faces."""
+
+    rows: np.ndarray  # (k,) hypothesis indices
+    assumed_m: np.ndarray  # (k,) the wall thickness each assumes now
+    outward: np.ndarray  # (k, 2) pano a's outward wall normal at its W/D/O, in a's frame
+    prior_m: float  # the thickness to assume without other evidence
+
+    def shifted(self, hypotheses: Hypotheses, thickness_m: float) -> Hypotheses:
+        """A copy of ``hypotheses`` whose rows through a wall assume it ``thickness_m``
+        thick."""
+        out = hypotheses.subset(np.arange(len(hypotheses)))  # a copy of every row
+        out.aTb[self.rows, :2] += (thickness_m - self.assumed_m)[:, None] * self.outward
+        return out
+
+
+def through_wall(hypotheses: Hypotheses, layouts: dict[str, RoomLayout]) -> ThroughWall:
+    """Doors of a layout source with a prior (``WALL_THICKNESS_M``) and that source's
+    openings with wall on both sides in both rooms (``WALL_BESIDE_OPENING_M``)."""
     rows, assumed, outward = [], [], []
-    priors = [0.0]
+    prior = 0.0
     beside: dict[tuple[str, int], bool] = {}
 
-    def through_wall(pid: str, index: int) -> bool:
+    def in_wall(pid: str, index: int) -> bool:
         if (pid, index) not in beside:
             beside[(pid, index)] = _wall_beside(layouts[pid], layouts[pid].wdos[index])
         return beside[(pid, index)]
@@ -251,7 +263,7 @@ def wall_thickness_rows(
         if layouts[b].source != source or (source, "door") not in WALL_THICKNESS_M:
             continue
         if kind == "opening":
-            if not (through_wall(a, hypotheses.wdo_a[k]) and through_wall(b, hypotheses.wdo_b[k])):
+            if not (in_wall(a, hypotheses.wdo_a[k]) and in_wall(b, hypotheses.wdo_b[k])):
                 continue
         elif kind != "door":
             continue
@@ -260,22 +272,11 @@ def wall_thickness_rows(
         direction /= max(float(np.linalg.norm(direction)), 1e-9)
         rows.append(k)
         assumed.append(WALL_THICKNESS_M.get((source, kind), 0.0))
-        priors.append(WALL_THICKNESS_M[(source, "door")])
         outward.append((direction[1], -direction[0]))
-    return (
+        prior = max(prior, WALL_THICKNESS_M[(source, "door")])
+    return ThroughWall(
         np.array(rows, int),
         np.array(assumed, float),
-        max(priors),
         np.array(outward, float).reshape(-1, 2),
+        prior,
     )
-
-
-def with_wall_thickness(
-    hypotheses: Hypotheses, layouts: dict[str, RoomLayout], thickness_m: float
-) -> Hypotheses:
-    """A copy whose hypotheses through a wall (``wall_thickness_rows``) assume it
-    ``thickness_m`` thick."""
-    rows, assumed, _, outward = wall_thickness_rows(hypotheses, layouts)
-    out = hypotheses.subset(np.arange(len(hypotheses)))  # a copy of every row
-    out.aTb[rows, :2] += (thickness_m - assumed)[:, None] * outward
-    return out

@@ -31,7 +31,7 @@ import shapely
 
 from pipeline import conventions as cv
 from pipeline.data import RoomLayout
-from pipeline.hypotheses import Hypotheses, wall_thickness_rows, with_wall_thickness
+from pipeline.hypotheses import Hypotheses, through_wall
 from pipeline.posegraph import PoseGraphResult
 
 #: Outlines are simplified to this before their walls are taken (per-column layouts).
@@ -212,22 +212,22 @@ def place_fitting_walls(
     """``place`` (hypotheses, whether it is the final call -> the pose graph's result) run
     with the wall thickness the placed rooms measure; the prior where it cannot be
     measured. Without hypotheses through a wall, ``place`` as it is."""
-    rows, _, prior_m, _ = wall_thickness_rows(hypotheses, layouts)
-    if not len(rows):
+    crossing = through_wall(hypotheses, layouts)
+    if not len(crossing.rows):
         return place(hypotheses, True)
     index = {pid: i for i, pid in enumerate(hypotheses.pano_ids)}
     results: dict[float, PoseGraphResult] = {}
 
     def placed(thickness: float) -> tuple[dict[int, np.ndarray], dict[int, int]]:
-        result = place(with_wall_thickness(hypotheses, layouts, thickness), False)
+        result = place(crossing.shifted(hypotheses, thickness), False)
         results[thickness] = result
         poses = {index[pid]: pose for pid, pose in result.wTi.items()}
         components = {index[pid]: c for pid, c in result.component_of.items() if c is not None}
         return poses, components
 
-    measured = estimate(placed, [layouts[pid] for pid in hypotheses.pano_ids], prior_m)
+    measured = estimate(placed, [layouts[pid] for pid in hypotheses.pano_ids], crossing.prior_m)
     result = results.get(measured.used_m)
     if result is None:
-        result = place(with_wall_thickness(hypotheses, layouts, measured.used_m), True)
+        result = place(crossing.shifted(hypotheses, measured.used_m), True)
     result.wall_thickness = measured.as_dict()
     return result

@@ -10,7 +10,7 @@ import pytest
 from pipeline import conventions as cv
 from pipeline import walls
 from pipeline.data import WDO, RoomLayout
-from pipeline.hypotheses import WALL_THICKNESS_M, generate, wall_thickness_rows
+from pipeline.hypotheses import WALL_THICKNESS_M, generate, through_wall
 from pipeline.posegraph import estimate_poses
 from pipeline.tour import load_tour
 from pipeline.verifiers.oracle import hypothesis_labels
@@ -87,10 +87,10 @@ def test_an_archway_through_a_wall_is_told_from_a_split_of_one_space(tmp_path: P
     rooms, panos = _hallway_scene(opening=True)
     tour = load_tour(write_tour(tmp_path, rooms, panos), layouts="gt")
     hypotheses = generate(tour.pano_ids, tour.layouts)
-    rows, assumed, prior, _ = wall_thickness_rows(hypotheses, tour.layouts)
-    through = {str(hypotheses.wdo_type[k]) for k in rows}
-    assert through == {"door", "opening"} and prior == PRIOR_M
-    assert set(assumed[hypotheses.wdo_type[rows] == "opening"]) == {0.0}
+    crossing = through_wall(hypotheses, tour.layouts)
+    kinds = {str(hypotheses.wdo_type[k]) for k in crossing.rows}
+    assert kinds == {"door", "opening"} and crossing.prior_m == PRIOR_M
+    assert set(crossing.assumed_m[hypotheses.wdo_type[crossing.rows] == "opening"]) == {0.0}
 
     # an opening as wide as its wall (two parts of one open room) is no wall
     layout = RoomLayout(
@@ -98,11 +98,11 @@ def test_an_archway_through_a_wall_is_told_from_a_split_of_one_space(tmp_path: P
         [WDO("opening", np.array([3.0, 0.0]), np.array([3.0, 2.0]))], 1.5, 2.6, "gt",
     )  # fmt: skip
     split = {"p": layout, "q": layout}
-    assert not len(wall_thickness_rows(generate(["p", "q"], split), split)[0])
+    assert not len(through_wall(generate(["p", "q"], split), split).rows)
 
 
 @pytest.mark.parametrize("bedrooms", [1, 2])
-def test_without_enough_independent_walls_the_prior_stands(tmp_path: Path, bedrooms: int):
+def test_without_enough_independent_crossingthe_prior_stands(tmp_path: Path, bedrooms: int):
     """One bedroom: every facing gap is the doors' own offset; two: one pair of walls
     measures it, too few witnesses."""
     rooms, panos = _hallway_scene()
@@ -116,7 +116,7 @@ def test_without_enough_independent_walls_the_prior_stands(tmp_path: Path, bedro
         assert result.wall_thickness["evidence_m"] == 0.0
 
 
-def test_fit_follows_the_walls_that_agree():
+def test_fit_follows_the_crossingthat_agree():
     # three independent gaps of 0.18 m, two set by the offsets (slope 1), one beside a duct
     gap0 = np.array([0.18, 0.18, 0.181, PRIOR_M, PRIOR_M, 0.38])
     slope = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 0.0])
@@ -131,7 +131,7 @@ def test_fit_follows_the_walls_that_agree():
     assert walls.fit(gap0, slope, weight, PRIOR_M, one_pair)[2] == 1
 
 
-def test_facing_walls_of_rooms_side_by_side():
+def test_facing_crossingof_rooms_side_by_side():
     left = walls.wall_segments(_box_layout(0, 0, 3.9, 3))
     right = walls.wall_segments(_box_layout(4.1, 0, 8, 3))
     pairs = walls.facing_walls(
