@@ -63,26 +63,20 @@ def tour_seeds(data: dict) -> dict[str, list[int]]:
     first_val = int(data.get("val_first_seed", first + n_train))
     train = list(range(first, first + n_train))
     # More training tours from a second, separate seed range (``extra_train``), so a
-    # larger run keeps the same held-out tours and reuses the first run's cache.
-    extra = data.get("extra_train")
-    if extra:
-        train += list(
-            range(int(extra["first_seed"]), int(extra["first_seed"]) + int(extra["tours"]))
-        )
-    train += _zind_like_seeds(data)
+    # larger run keeps the same held-out tours and reuses the first run's cache; and
+    # tours drawn as hard as real homes (``zind_like_train``).
+    train += [*_seed_range(data, "extra_train"), *_seed_range(data, "zind_like_train")]
     val = list(range(first_val, first_val + n_val))
     assert not set(train) & set(val), "training and held-out tours must be disjoint"
     return {"train": train, "val": val}
 
 
-def _zind_like_seeds(data: dict) -> list[int]:
-    """Training tours drawn as hard as real homes (``data.zind_like_train``: first seed and
-    count), with every other setting of the data recipe."""
-    extra = data.get("zind_like_train")
+def _seed_range(data: dict, key: str) -> range:
+    """The seeds of ``data[key]`` (first seed and count), none where it is not set."""
+    extra = data.get(key)
     if not extra:
-        return []
-    first = int(extra["first_seed"])
-    return list(range(first, first + int(extra["tours"])))
+        return range(0)
+    return range(int(extra["first_seed"]), int(extra["first_seed"]) + int(extra["tours"]))
 
 
 def synth_options(seed: int, data: dict):
@@ -100,7 +94,8 @@ def synth_options(seed: int, data: dict):
         furnished=bool(rng.random() < float(data["furnished_fraction"])),
         layout_noise=float(rng.uniform(*data["layout_noise"])),
     )
-    return zind_like(options) if seed in _zind_like_seeds(data) else options
+    # ``zind_like_train`` tours: every other setting of the recipe, floors as hard as real homes
+    return zind_like(options) if seed in _seed_range(data, "zind_like_train") else options
 
 
 def _perturbed(
