@@ -209,7 +209,7 @@ def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
     deadline = time.monotonic() + 60
     while not (job["stage"] == "verify" and job["stages"]["verify"]["progress"] > 0):
         assert job["state"] in ("queued", "running") and time.monotonic() < deadline, job
-        time.sleep(0.1)
+        time.sleep(0.02)  # bev takes a few tenths of a second here: sample it often
         job = before.add(get_job(stack, job["id"]))
     before.check(moving=("bev",))
     assert len({p for p in before.overall if 0 < p < 1}) >= 5, before.overall
@@ -403,8 +403,9 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         tmp_path / "svc",
         None,  # the embedded broker: this test needs no Redis
         database.url,
-        # The big tour's verification, in one chunk, takes about 4 s on a fast machine and
-        # its earlier stages a second or two each; on a slow one bev may pass 2 s first.
+        # The big tour's learned verification, in one chunk, takes about 8 s on a fast
+        # machine and its earlier stages a few tenths each; on a slow one bev may pass 2 s
+        # first.
         PANOPLAN_STAGE_SOFT_TIME_LIMIT_S="2",
         PANOPLAN_STAGE_HARD_TIME_LIMIT_S="5",
         PANOPLAN_VISIBILITY_TIMEOUT_S="12",
@@ -414,7 +415,7 @@ def test_a_stage_past_its_soft_time_limit_fails_the_job(
         service.start_api()
         service.start_worker(concurrency=1)
         service.wait_ready(60)
-        job = submit(service, big_tour, BIG_OPTIONS)
+        job = submit(service, big_tour, BIG_OPTIONS | {"verifier": "onnx"})
         done = service.wait_state(job["id"], ("succeeded", "failed"), 60)
         assert done["state"] == "failed", done
         assert done["error"]["code"] == "stage_timeout", done
