@@ -119,6 +119,9 @@ def main() -> int:
             "peak_rss_mb": run["peak_rss_mb"],
             "stages": {k: v["seconds"] for k, v in report["stages"].items()},
         }
+        # throughput as hypotheses over the seconds of rendering the views and scoring them
+        bev_verify_s = row["stages"]["bev"] + row["stages"]["verify"]
+        row["hypotheses_per_bev_verify_s"] = round(row["hypotheses"] / bev_verify_s, 1)
         results[name] = row
         print(f"\n== {name}  ({run['stdout']})")
         print(
@@ -127,7 +130,8 @@ def main() -> int:
             f"{row['translation_m'][0]:.3f}/{row['translation_m'][1]:.3f} m  IoU {row['iou']:.3f}"
         )
         print(
-            f"hypotheses {row['hypotheses']}, verified at {row['hypotheses_per_s']} hypotheses/s, "
+            f"hypotheses {row['hypotheses']}, verified at {row['hypotheses_per_s']} hypotheses/s "
+            f"({row['hypotheses_per_bev_verify_s']} /s over bev + verify), "
             f"verifier precision {row['verifier_precision']} recall {row['verifier_recall']}"
         )
         print(

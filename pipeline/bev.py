@@ -20,6 +20,7 @@ import functools
 import json
 import zipfile
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -139,13 +140,20 @@ def pano_bev(
 
 
 def render_tour_bevs(
-    tour: Tour, progress: Callable[[float], None] | None = None
+    tour: Tour, progress: Callable[[float], None] | None = None, threads: int = 1
 ) -> dict[str, PanoBEV]:
+    """Every pano's BEV, ``threads`` panos at a time: decoding and remapping release the
+    GIL, so threads share the work without copying the views between processes."""
+
+    def one(pano) -> PanoBEV:
+        return pano_bev(read_image(pano), tour.layouts[pano.pano_id])
+
     bevs = {}
-    for k, pano in enumerate(tour.panos):
-        bevs[pano.pano_id] = pano_bev(read_image(pano), tour.layouts[pano.pano_id])
-        if progress is not None:
-            progress((k + 1) / len(tour.panos))
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        for k, (pano, view) in enumerate(zip(tour.panos, pool.map(one, tour.panos), strict=True)):
+            bevs[pano.pano_id] = view
+            if progress is not None:
+                progress((k + 1) / len(tour.panos))
     return bevs
 
 

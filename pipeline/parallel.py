@@ -8,14 +8,17 @@ exception come back as pickled frames through a pipe. A child dies with its pare
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import pickle
 import select
 import signal
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import BinaryIO, TypeVar
+
+import cv2
 
 T = TypeVar("T")
 
@@ -25,6 +28,18 @@ PR_SET_PDEATHSIG = 1
 def die_with_parent() -> None:
     """In a forked child: be killed (SIGKILL) when the parent dies, however it dies."""
     ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+@contextlib.contextmanager
+def opencv_threads(count: int) -> Iterator[None]:
+    """OpenCV's thread count while the block runs, for the children it forks: set in the
+    parent, since changing it in a forked child can deadlock on the pool it inherited."""
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(count)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
 
 
 def send_frame(pipe: BinaryIO, frame: tuple) -> None:

@@ -16,7 +16,7 @@ import dataclasses
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,9 +57,16 @@ ARCHIVED: dict[str, tuple[Callable[[Path, Any], None], Callable[[Path], Any]]] =
 
 @dataclass(frozen=True)
 class Workspace:
-    """Where a job's stage outputs live: ``out_dir/.work``."""
+    """Where a job's stage outputs live: ``out_dir/.work``.
+
+    An archived result (the BEV views) that this object saved is kept in memory too, so a
+    run in one process (the CLI) does not read back the tens of MB it has just written; it
+    is used only while the file is the one written (same inode, size and modification time)."""
 
     out_dir: Path
+    _kept: dict[str, tuple[Any, tuple[int, int, int]]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
 
     @property
     def work_dir(self) -> Path:
@@ -71,15 +78,27 @@ class Workspace:
     def done(self, name: str) -> bool:
         return self.path(name).is_file()
 
+    def _stamp(self, name: str) -> tuple[int, int, int] | None:
+        try:
+            status = self.path(name).stat()
+        except FileNotFoundError:
+            return None
+        # written atomically (a new file renamed over the old): a new inode every time
+        return status.st_ino, status.st_size, status.st_mtime_ns
+
     def save(self, name: str, value: Any) -> None:
         if name in ARCHIVED:
             ARCHIVED[name][0](self.path(name), value)
+            self._kept[name] = (value, self._stamp(name))
             return
         save_state(self.path(name), value)
 
     def load(self, name: str) -> Any:
         path = self.path(name)
         if name in ARCHIVED:
+            kept = self._kept.get(name)
+            if kept is not None and kept[1] == self._stamp(name):
+                return kept[0]
             return ARCHIVED[name][1](path)
         return load_state(path)
 
@@ -144,7 +163,9 @@ def _layout(given: StageInputs) -> Any:
 
 
 def _bev(given: StageInputs) -> Any:
-    return bev.render_tour_bevs(given.load("layout"), progress=given.report)
+    return bev.render_tour_bevs(
+        given.load("layout"), progress=given.report, threads=given.processes
+    )
 
 
 def _hypotheses(given: StageInputs) -> Any:
@@ -174,7 +195,9 @@ def _verify(given: StageInputs) -> Any:
         return verify.score_hypotheses(verifier, _slice(hypotheses, k, processes), tour, bevs,
                                        threshold=options.threshold, progress=report)  # fmt: skip
 
-    joined = verify.join_scored(parallel.map_forked(part, processes, processes, given.report))
+    with parallel.opencv_threads(1):  # each child has a core: no pool of its own needed
+        parts = parallel.map_forked(part, processes, processes, given.report)
+    joined = verify.join_scored(parts)
     return dataclasses.replace(joined, seconds=time.perf_counter() - start)
 
 

@@ -3,6 +3,7 @@ the scores that one process gives."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -63,3 +64,52 @@ def test_verification_over_two_processes_scores_as_one_does(tmp_path, monkeypatc
     assert n >= 2 and np.array_equal(alone.scores, split.scores)
     assert np.array_equal(alone.labels, split.labels) and split.verifier == alone.verifier
     assert main(["reconstruct", str(tour), "--out", str(tmp_path / "x"), "--jobs", "0"]) == 2
+
+
+def test_opencv_threads_are_set_for_the_block_and_given_back() -> None:
+    import cv2
+
+    from pipeline.parallel import opencv_threads
+
+    before = cv2.getNumThreads()
+    with opencv_threads(1):
+        assert cv2.getNumThreads() == 1
+        assert map_forked(lambda k, report: cv2.getNumThreads(), 2, 2) == [1, 1]
+    assert cv2.getNumThreads() == before
+
+
+def test_bev_views_rendered_on_two_threads_are_those_of_one(tmp_path) -> None:
+    from pipeline.bev import render_tour_bevs
+    from pipeline.tour import load_tour
+
+    tour = load_tour(write_tour(tmp_path / "tour", *two_room_scene()), layouts="gt")
+    one, two = render_tour_bevs(tour), render_tour_bevs(tour, threads=2)
+    assert list(one) == list(two) == tour.pano_ids
+    for pano in tour.pano_ids:
+        for plane in ("floor", "floor_mask", "ceiling", "ceiling_mask"):
+            assert np.array_equal(getattr(one[pano], plane), getattr(two[pano], plane))
+
+
+def test_a_workspace_reads_back_the_bev_views_it_wrote_only_while_the_file_is_its_own(
+    tmp_path,
+) -> None:
+    from pipeline.bev import render_tour_bevs
+    from pipeline.tour import load_tour
+
+    tour = load_tour(write_tour(tmp_path / "tour", *two_room_scene()), layouts="gt")
+    views = render_tour_bevs(tour)
+    writer = run.Workspace(tmp_path / "out")
+    writer.work_dir.mkdir(parents=True)
+    writer.save("bev", views)
+    assert writer.load("bev") is views  # not read back from disk
+    other = run.Workspace(tmp_path / "out")
+    read = other.load("bev")
+    assert read is not views and np.array_equal(
+        read[tour.pano_ids[0]].floor, views[tour.pano_ids[0]].floor
+    )
+    # another writer replaces the file: the views kept in memory are no longer used
+    changed = {pano: view for pano, view in views.items()}
+    first = tour.pano_ids[0]
+    changed[first] = dataclasses.replace(views[first], floor=np.zeros_like(views[first].floor))
+    other.save("bev", changed)
+    assert not writer.load("bev")[first].floor.any()

@@ -9,6 +9,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from pipeline.data import ModelError
@@ -167,7 +168,9 @@ class OnnxVerifier:
                 cache=views,
                 raw=True,
             )
-            feeds = {self.card.input_name: self._normalised[inputs]}
+            # cv2.LUT (on a 2-D view of the block) is the same lookup, several times faster
+            normalised = cv2.LUT(inputs.reshape(-1, inputs.shape[-1]), self._normalised)
+            feeds = {self.card.input_name: normalised.reshape(inputs.shape)}
             if geometry is not None:
                 feeds[self.card.geometry_name] = geometry[index]
             scores[index] = _softmax_match(self.session.run(None, feeds)[0])
