@@ -16,6 +16,7 @@ A hypothesis's aligned pair is then a warp of pano b's BEV into pano a's frame
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import zipfile
@@ -149,8 +150,9 @@ def render_tour_bevs(
         return pano_bev(read_image(pano), tour.layouts[pano.pano_id])
 
     bevs = {}
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        for k, (pano, view) in enumerate(zip(tour.panos, pool.map(one, tour.panos), strict=True)):
+    with ThreadPoolExecutor(threads) if threads > 1 else contextlib.nullcontext() as pool:
+        views = pool.map(one, tour.panos) if pool is not None else map(one, tour.panos)
+        for k, (pano, view) in enumerate(zip(tour.panos, views, strict=True)):
             bevs[pano.pano_id] = view
             if progress is not None:
                 progress((k + 1) / len(tour.panos))
