@@ -6,13 +6,16 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import cv2
 import numpy as np
 import pytest
 
 from pipeline import run
+from pipeline.bev import render_tour_bevs
 from pipeline.cli import main
 from pipeline.options import ReconstructOptions
-from pipeline.parallel import map_forked
+from pipeline.parallel import map_forked, opencv_threads
+from pipeline.tour import load_tour
 from tests.scenes import two_room_scene, write_tour
 
 
@@ -67,10 +70,6 @@ def test_verification_over_two_processes_scores_as_one_does(tmp_path, monkeypatc
 
 
 def test_opencv_threads_are_set_for_the_block_and_given_back() -> None:
-    import cv2
-
-    from pipeline.parallel import opencv_threads
-
     before = cv2.getNumThreads()
     with opencv_threads(1):
         assert cv2.getNumThreads() == 1
@@ -79,9 +78,6 @@ def test_opencv_threads_are_set_for_the_block_and_given_back() -> None:
 
 
 def test_bev_views_rendered_on_two_threads_are_those_of_one(tmp_path) -> None:
-    from pipeline.bev import render_tour_bevs
-    from pipeline.tour import load_tour
-
     tour = load_tour(write_tour(tmp_path / "tour", *two_room_scene()), layouts="gt")
     one, two = render_tour_bevs(tour), render_tour_bevs(tour, threads=2)
     assert list(one) == list(two) == tour.pano_ids
@@ -93,9 +89,6 @@ def test_bev_views_rendered_on_two_threads_are_those_of_one(tmp_path) -> None:
 def test_a_workspace_reads_back_the_bev_views_it_wrote_only_while_the_file_is_its_own(
     tmp_path,
 ) -> None:
-    from pipeline.bev import render_tour_bevs
-    from pipeline.tour import load_tour
-
     tour = load_tour(write_tour(tmp_path / "tour", *two_room_scene()), layouts="gt")
     views = render_tour_bevs(tour)
     writer = run.Workspace(tmp_path / "out")
