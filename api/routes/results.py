@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 import cv2
 import numpy as np
 from fastapi import APIRouter, Query
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict
 
 from api.deps import JobDep, SettingsDep
@@ -65,9 +65,20 @@ def result_path(job: Job, settings: Settings, name: str) -> Path:
     return path
 
 
+def file_snapshot(path: Path, media_type: str) -> Response:
+    """The file as it is now, read whole through one open handle: a re-solve replaces a
+    job's outputs (atomically) while annotators read them, and a response that takes its
+    length from one version and its bytes from the next is cut off mid-body."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ApiError(404, "not_found", f"{path.name} is missing from the job's results") from None
+    return Response(content=data, media_type=media_type)
+
+
 def _file_route(name: str):  # noqa: ANN202
-    def route(job: JobDep, settings: SettingsDep) -> FileResponse:
-        return FileResponse(result_path(job, settings, name), media_type=MEDIA_TYPES[name])
+    def route(job: JobDep, settings: SettingsDep) -> Response:
+        return file_snapshot(result_path(job, settings, name), MEDIA_TYPES[name])
 
     route.__name__ = f"get_{name.replace('.', '_')}"
     return route
@@ -79,7 +90,7 @@ for _name in MEDIA_TYPES:
         _file_route(_name),
         methods=["GET"],
         summary=f"Download {_name}",
-        response_class=FileResponse,
+        response_class=Response,
         responses={200: {"content": {MEDIA_TYPES[_name]: {}}, "description": "The file."}},
     )
 
@@ -101,10 +112,10 @@ def list_model_layouts(job: JobDep, settings: SettingsDep) -> dict[str, Any]:
 @router.get(
     "/{job_id}/model_layouts/{filename}",
     summary="One pano's layout by the layout model",
-    response_class=FileResponse,
+    response_class=Response,
     responses={200: {"content": {"application/json": {}}, "description": "The layout file."}},
 )
-def get_model_layout(filename: str, job: JobDep, settings: SettingsDep) -> FileResponse:
+def get_model_layout(filename: str, job: JobDep, settings: SettingsDep) -> Response:
     folder = result_path(job, settings, "report.json").parent / LAYOUTS_DIR
     path = folder / Path(filename).name
     if Path(filename).name != filename or path.suffix != ".json" or not path.is_file():
@@ -113,7 +124,7 @@ def get_model_layout(filename: str, job: JobDep, settings: SettingsDep) -> FileR
             "not_found",
             f"{filename}: no such model layout; GET /v1/jobs/{job.id}/model_layouts lists them",
         )
-    return FileResponse(path, media_type="application/json")
+    return file_snapshot(path, "application/json")
 
 
 # Parsed alignments.json per (path, mtime): annotators page through it many times.

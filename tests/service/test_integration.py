@@ -17,6 +17,7 @@ import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
 from pipeline.run import STAGES, Workspace
@@ -139,6 +140,40 @@ def test_annotator_decisions_re_solve_the_floorplan(stack: Service, synth_tour: 
     kept = {a["id"]: a for a in results["alignments"]}
     assert all(kept[a["id"]]["decision"] == "reject" for a in used)
     assert not any(kept[a["id"]]["accepted"] for a in used)
+
+
+def test_downloads_stay_whole_while_decisions_rewrite_the_alignments(
+    stack: Service, synth_tour: Path
+) -> None:
+    # Each decision rewrites alignments.json (atomically) while annotators read it: every
+    # answer over HTTP is one version of the file, whole.
+    job = submit(stack, synth_tour, {"seed": 2, "layouts": "gt", "verifier": "oracle"})
+    job = stack.wait_state(job["id"], ("succeeded", "failed"), 90)
+    assert job["state"] == "succeeded", job
+    base = f"/v1/jobs/{job['id']}"
+    items = stack.client.get(f"{base}/alignments.json", headers=auth()).json()
+    stop = threading.Event()
+
+    def decide() -> None:
+        with httpx.Client(base_url=stack.base, timeout=10) as client:
+            k = 0
+            while not stop.is_set():
+                item = items[k % len(items)]
+                decision = ("accept", "reject", None)[k % 3]
+                client.patch(f"{base}/alignments/{item['id']}", json={"decision": decision},
+                             headers=auth())  # fmt: skip
+                k += 1
+
+    annotator = threading.Thread(target=decide)
+    annotator.start()
+    try:
+        for _ in range(60):
+            answer = stack.client.get(f"{base}/alignments.json", headers=auth())
+            assert answer.status_code == 200
+            assert len(answer.json()) == len(items)
+    finally:
+        stop.set()
+        annotator.join()
 
 
 def test_incremental_job_runs_to_the_end(stack: Service, synth_tour: Path) -> None:
