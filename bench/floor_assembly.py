@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -53,16 +52,11 @@ def evaluate_mode(
     tour: Path, base: Path, out: Path, options: ReconstructOptions, settings: AssembleSettings
 ) -> dict:
     """The stages from ``assemble`` on, from ``base``'s cached earlier stages."""
-    if out.exists():
-        shutil.rmtree(out)
-    (out / ".work").mkdir(parents=True)
-    first = STAGES.index("assemble")
-    for name in [*STAGES[:first], "timings"]:
-        shutil.copy(Workspace(base).path(name), Workspace(out).path(name))
+    workspace = Workspace.branch(Workspace(base), out, "assemble")
     seconds = {}
-    for stage in STAGES[first:]:
+    for stage in STAGES[STAGES.index("assemble") :]:
         seconds[stage] = run_stage(
-            stage, tour, Workspace(out), options, assemble_settings=settings
+            stage, tour, workspace, options, assemble_settings=settings
         ).seconds
     report = evaluate_outputs(out, tour / "zind_data.json")
     return {

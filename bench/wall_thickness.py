@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -58,24 +57,19 @@ ARMS = ("none", "prior", "fit")
 
 def rerun(tour: Path, base: Path, out: Path, options: ReconstructOptions, arm: str) -> dict:
     """The stages from ``posegraph`` on, from ``base``'s earlier ones; scored."""
-    if out.exists():
-        shutil.rmtree(out)
-    (out / ".work").mkdir(parents=True)
-    first = STAGES.index("posegraph")
-    for name in [*STAGES[:first], "timings"]:
-        shutil.copy(Workspace(base).path(name), Workspace(out).path(name))
+    workspace = Workspace.branch(Workspace(base), out, "posegraph")
     kept = walls.MIN_EVIDENCE_M, hypotheses.WALL_BESIDE_OPENING_M
     if arm != "fit":
         walls.MIN_EVIDENCE_M = float("inf")  # the prior always stands
     if arm == "none":
         hypotheses.WALL_BESIDE_OPENING_M = float("inf")  # no opening is through a wall
     try:
-        for stage in STAGES[first:]:
-            run_stage(stage, tour, Workspace(out), options)
+        for stage in STAGES[STAGES.index("posegraph") :]:
+            run_stage(stage, tour, workspace, options)
     finally:
         walls.MIN_EVIDENCE_M, hypotheses.WALL_BESIDE_OPENING_M = kept
     report = evaluate_outputs(out, tour / "zind_data.json")
-    thickness = load_state(Workspace(out).path("posegraph")).wall_thickness or {}
+    thickness = load_state(workspace.path("posegraph")).wall_thickness or {}
     return {
         "iou": round(report.floorplan.iou, 4),
         "localized_pct": report.poses.localized_percent,

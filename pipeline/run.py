@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -77,6 +78,19 @@ class Workspace:
 
     def done(self, name: str) -> bool:
         return self.path(name).is_file()
+
+    @classmethod
+    def branch(cls, base: Workspace, out_dir: Path, first: str) -> Workspace:
+        """A fresh workspace at ``out_dir`` (whatever was there removed) holding ``base``'s
+        results of the stages before ``first`` and its timings: the stages from ``first``
+        on can run again with other settings."""
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        workspace = cls(Path(out_dir))
+        workspace.work_dir.mkdir(parents=True)
+        for name in [*STAGES[: STAGES.index(first)], "timings"]:
+            shutil.copy(base.path(name), workspace.path(name))
+        return workspace
 
     def _stamp(self, name: str) -> tuple[int, int, int] | None:
         try:

@@ -101,6 +101,20 @@ def test_resume_reruns_only_unfinished_stages(tour_dir, tmp_path):
     validate_outputs(out, _pano_ids(tour_dir))
 
 
+def test_a_branch_holds_the_earlier_stages_and_runs_the_later_ones_again(tour_dir, tmp_path):
+    out = tmp_path / "out"
+    args = ["reconstruct", str(tour_dir), "--out", str(out), "--verifier", "oracle", "--quiet"]
+    assert main(args) == 0
+    branch_dir = tmp_path / "branch"
+    (branch_dir / "stale").mkdir(parents=True)  # whatever was there goes
+    branch = Workspace.branch(Workspace(out), branch_dir, "assemble")
+    assert not (branch_dir / "stale").exists()
+    assert sorted(p.stem for p in branch.work_dir.glob("*.npz")) == sorted(
+        [*STAGES[: STAGES.index("assemble")], "timings"]
+    )
+    assert branch.first_unfinished() == "assemble"
+
+
 def test_nothing_aligns_still_writes_every_output(tmp_path):
     # A 0.9 m door and a 0.4 m one never pair (width ratio 0.44): no hypotheses at all.
     rooms = [
