@@ -39,6 +39,7 @@ import numpy as np
 from pipeline import conventions as cv
 from pipeline.bev import render_tour_bevs
 from pipeline.hypotheses import Hypotheses, generate
+from pipeline.parallel import opencv_threads
 from pipeline.tour import load_tour
 from pipeline.training.config import load_config
 from pipeline.verifiers.inputs import geometry_inputs, verifier_inputs
@@ -252,9 +253,6 @@ def oracle_labels_of(hypotheses: Hypotheses, tour) -> np.ndarray:
 
 
 def _work(job: tuple[int, str, dict]) -> str:
-    import cv2
-
-    cv2.setNumThreads(1)
     seed, split, config = job
     try:
         return str(build_tour(seed, split, config))
@@ -267,7 +265,11 @@ def build_all(config: dict, log=print) -> dict[str, list[Path]]:
     seeds = tour_seeds(data)
     jobs = [(s, split, config) for split in ("val", "train") for s in seeds[split]]
     start = time.perf_counter()
-    with Pool(int(data.get("workers", 1)), initializer=os.nice, initargs=(5,)) as pool:
+    # one OpenCV thread per worker, set before the fork (see parallel.opencv_threads)
+    with (
+        opencv_threads(1),
+        Pool(int(data.get("workers", 1)), initializer=os.nice, initargs=(5,)) as pool,
+    ):
         for k, message in enumerate(pool.imap_unordered(_work, jobs), 1):
             if k % 10 == 0 or "failed" in message:
                 log(f"data {k}/{len(jobs)} tours, {time.perf_counter() - start:.0f} s: {message}")

@@ -37,6 +37,7 @@ import numpy as np
 
 from pipeline import conventions as cv
 from pipeline.files import atomic_write_bytes
+from pipeline.parallel import opencv_threads
 from pipeline.synth import project, render, writer
 from pipeline.synth.home import GenOptions, generate_home
 from pipeline.synth.scene import build_scene
@@ -100,7 +101,6 @@ def home_options(seed: int, data: dict) -> GenOptions:
 
 def render_home(seed: int, data: dict) -> dict[str, np.ndarray]:
     """Every pano of one home: input images (uint8 RGB) and their column targets."""
-    cv2.setNumThreads(1)
     home = generate_home(seed, home_options(seed, data))
     style = render.make_style(home)
     scene = build_scene(home, style.baseboard_m, style.leaf_colour)
@@ -178,7 +178,8 @@ def build(data: dict, splits: tuple[str, ...] = SPLITS) -> None:
     if not jobs:
         return
     done = 0
-    with Pool(int(data.get("workers", 2))) as pool:
+    # one OpenCV thread per worker, set before the fork (see parallel.opencv_threads)
+    with opencv_threads(1), Pool(int(data.get("workers", 2))) as pool:
         for path, count, seconds in pool.imap_unordered(_build_shard, jobs):
             done += 1
             print(
