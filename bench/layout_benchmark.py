@@ -9,7 +9,8 @@
   W/D/O F1 at 1D IoU 0.7 with ``bench/calibrate_noise.py``'s matching; the SALVe
   authors' HorizonNet predictions (``horizon_net/``, trained on ZInD) beside it.
 * Held-out synthetic homes (the config's ``val`` split, never trained on): the same
-  figures against their exact ground truth.
+  figures against their exact ground truth, as rendered and with the photographs'
+  clutter painted on (``pipeline.training.clutter``, the seed training chooses epochs by).
 * Speed on this machine: the layout stage of the 32 panos (decode, resize, onnxruntime,
   post-processing) and onnxruntime alone per 1024x512 pano.
 """
@@ -44,8 +45,8 @@ from pipeline.layout_model import (  # noqa: E402
 )
 from pipeline.synth import metrics, project  # noqa: E402
 from pipeline.tour import list_panos, load_tour  # noqa: E402
-from pipeline.training import layout_data  # noqa: E402
-from pipeline.training.config import load_config
+from pipeline.training import clutter, layout_data  # noqa: E402
+from pipeline.training.config import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARK = ROOT / ".." / "shared" / "benchmark" / "zind_sample" / "000"
@@ -161,6 +162,10 @@ def heldout(config: Path, model_path: Path, sheet: Path | None) -> dict:
     name = f"held-out synthetic, {len(TEST_VIEWS)} views"
     out = heldout_views(model, split, TEST_VIEWS, name, sheet)
     out["one_view"] = single
+    cluttered = {**split, "images": clutter.cluttered_split(split, clutter.HELDOUT_SEED)}
+    out["cluttered"] = heldout_views(
+        model, cluttered, TEST_VIEWS, f"held-out synthetic, cluttered, {len(TEST_VIEWS)} views"
+    )
     return out
 
 

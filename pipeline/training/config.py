@@ -118,6 +118,11 @@ class LayoutModel(_Strict):
     column_blocks: int = Field(gt=0)
 
 
+class OnnxStart(_Strict):
+    path: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
 class LayoutTrain(_Strict):
     epochs: int = Field(gt=0)
     batch_size: int = Field(gt=0)
@@ -128,7 +133,11 @@ class LayoutTrain(_Strict):
     checkpoint_every: int = Field(gt=0)
     surface_randomisation: bool = False
     detail_texture: bool = False
+    #: photographs' clutter painted on the renders (``pipeline.training.clutter``)
+    clutter: bool = False
     init_from_config: str | None = None
+    #: start from an exported model (its file and sha256) instead of a run's checkpoint
+    init_from_onnx: OnnxStart | None = None
 
 
 class LayoutConfig(_Strict):

@@ -23,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from pipeline.files import atomic_write_json, file_sha256
-from pipeline.training import layout_data
+from pipeline.training import clutter, layout_data
 from pipeline.training.config import load_config
-from pipeline.training.layout_model import OUTPUTS, build
+from pipeline.training.layout_model import OUTPUTS, LayoutNet, build
 
 WDO_CLASS_WEIGHTS = (1.0, 2.0, 2.0, 2.0)  # none, door, window, opening
 
@@ -105,9 +106,12 @@ def augment(
     generator: torch.Generator,
     labels: torch.Tensor | None = None,
     detail: bool = False,
+    with_clutter: bool = False,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Random yaw (a roll of columns), mirror, surface randomisation (where ``labels`` are
-    given, see :func:`randomise_surfaces`) and camera-like photometric changes.
+    given, see :func:`randomise_surfaces`), with ``with_clutter`` the photographs' clutter
+    (:func:`pipeline.training.clutter.add_clutter`, also needs ``labels``) and camera-like
+    photometric changes.
 
     Rolling and mirroring move every per-column target with its column; a mirror keeps
     rows. Photometric changes stand in for real cameras' exposure, white balance,
@@ -130,6 +134,16 @@ def augment(
             if flips[k]:
                 label = torch.flip(label, dims=[-1])
             image = randomise_surfaces(image, label, generator, detail)
+            if with_clutter:
+                rng = np.random.default_rng(int(torch.randint(0, 2**31, (1,), generator=generator)))
+                cluttered = clutter.add_clutter(
+                    image.permute(1, 2, 0).numpy(),
+                    label.numpy(),
+                    moved["floor_v"].numpy(),
+                    moved["corner"].numpy(),
+                    rng,
+                )
+                image = torch.from_numpy(cluttered).permute(2, 0, 1)
         out_images[k] = image
         for key, value in moved.items():
             out_targets[key][k] = value
@@ -222,6 +236,96 @@ def evaluate(outputs: np.ndarray, split: dict[str, np.ndarray]) -> dict[str, flo
     }
 
 
+def _torch_convolutions(model: LayoutNet) -> list[tuple[nn.Module, nn.Module | None]]:
+    """The network's convolutions in the order they run, each with the batch norm after it."""
+    pairs: list[tuple[nn.Module, nn.Module | None]] = []
+    for stage in model.stages:
+        pairs += [(stage.down.conv, stage.down.bn), (stage.conv, stage.bn)]
+    pairs.append((model.squeeze[0], model.squeeze[1]))
+    pairs += [(block.conv, block.bn) for block in model.columns]
+    pairs += [(model.head[0], None), (model.head[2], None)]
+    return pairs
+
+
+def load_onnx_weights(model: LayoutNet, path: Path, sha256: str, images: np.ndarray) -> None:
+    """Start ``model`` from an exported ONNX file of the same network.
+
+    The export folds each batch norm into the convolution before it. Each fold is undone
+    so that the network computes exactly what the file does, in evaluation and (near
+    enough) in training: the batch norm takes the statistics of its input over ``images``
+    (uint8 RGB, a held-out sample), scale sqrt(var + eps) and shift mean + the folded bias.
+    Checked against onnxruntime on those images.
+    """
+    import onnx
+    import onnxruntime as ort
+
+    actual = file_sha256(path)
+    if actual != sha256:
+        raise RuntimeError(
+            f"{path}: sha256 {actual[:12]}… is not the model this run starts from "
+            f"({sha256[:12]}…); restore that file (git log -- {path}) to rerun it"
+        )
+    graph = onnx.load(str(path)).graph
+    weights = {t.name: onnx.numpy_helper.to_array(t) for t in graph.initializer}
+    folded = [
+        (weights[node.input[1]], weights[node.input[2]])
+        for node in graph.node
+        if node.op_type == "Conv"
+    ]
+    pairs = _torch_convolutions(model)
+    if len(folded) != len(pairs):
+        raise RuntimeError(f"{path}: {len(folded)} convolutions, the network has {len(pairs)}")
+    statistics: dict[nn.Module, torch.Tensor] = {}
+    with torch.no_grad():
+        for (conv, bn), (weight, bias) in zip(pairs, folded, strict=True):
+            if tuple(conv.weight.shape) != weight.shape:
+                raise RuntimeError(
+                    f"{path}: a convolution of shape {weight.shape}, not {tuple(conv.weight.shape)}"
+                )
+            conv.weight.copy_(torch.from_numpy(weight))
+            if bn is None:
+                conv.bias.copy_(torch.from_numpy(bias))
+                continue
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(bias))
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+        hooks = [
+            bn.register_forward_pre_hook(
+                lambda module, inputs: statistics.__setitem__(module, inputs[0])
+            )
+            for _, bn in pairs
+            if bn is not None
+        ]
+        x = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0
+        model.eval()
+        model(x)
+        for hook in hooks:
+            hook.remove()
+        for bn, value in statistics.items():
+            axes = [0] + list(range(2, value.dim()))
+            mean, var = value.mean(dim=axes), value.var(dim=axes, unbiased=False)
+            bn.bias.add_(mean)
+            bn.weight.copy_(torch.sqrt(var + bn.eps))
+            bn.running_mean.copy_(mean)
+            bn.running_var.copy_(var)
+        expected = model(x).numpy()
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = session.run(None, {session.get_inputs()[0].name: x.numpy()})[0]
+    difference = float(np.abs(expected - got).max())
+    if difference > 1e-3:
+        raise RuntimeError(f"{path}: the unfolded network differs from the file by {difference}")
+    print(f"[layout train] started from {path} (max difference {difference:.1e})", flush=True)
+
+
+def selection_iou(figures: dict) -> float:
+    """What chooses the best epoch: held-out 2D IoU, averaged with the same homes'
+    cluttered IoU where the run measures it."""
+    if "cluttered_iou_mean" in figures:
+        return 0.5 * (figures["iou_mean"] + figures["cluttered_iou_mean"])
+    return figures["iou_mean"]
+
+
 def _save_checkpoint(path: Path, state: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
@@ -236,13 +340,24 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
     layout_data.build(data)
     train_split = layout_data.load(data, "train")
     val_split = layout_data.load(data, "val")
+    # with clutter in training, epochs are chosen on clean and cluttered held-out homes alike
+    cluttered_val = (
+        clutter.cluttered_split(val_split, clutter.HELDOUT_SEED)
+        if settings.get("clutter")
+        else None
+    )
     n = len(train_split["images"])
     height = int(data["input_size"][1])
     print(f"[layout train] {n} training panos, {len(val_split['images'])} held-out", flush=True)
 
     model = build(config["model"], height)
     parent = settings.get("init_from_config")
-    if parent:  # fine-tuning: start from another run's best epoch (trained first if need be)
+    if settings.get("init_from_onnx"):  # fine-tuning a shipped model, whose checkpoints are gone
+        start_model = settings["init_from_onnx"]
+        load_onnx_weights(
+            model, Path(start_model["path"]), start_model["sha256"], val_split["images"][:64]
+        )
+    elif parent:  # fine-tuning: start from another run's best epoch (trained first if need be)
         parent_config = load_config(parent)
         if not (Path(parent_config["train"]["checkpoint_dir"]) / "best.pt").is_file():
             train(parent_config)
@@ -295,7 +410,11 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             else None
         )
         images, targets = augment(
-            *to_tensors(train_split, index), generator, labels, bool(settings.get("detail_texture"))
+            *to_tensors(train_split, index),
+            generator,
+            labels,
+            bool(settings.get("detail_texture")),
+            bool(settings.get("clutter")),
         )
         parts = losses(model(images), targets, height)
         optimizer.zero_grad()
@@ -317,10 +436,13 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             )
         if step % steps_per_epoch == 0:
             figures = evaluate(predict(model, val_split["images"]), val_split)
+            if cluttered_val is not None:
+                cluttered = evaluate(predict(model, cluttered_val), val_split)
+                figures["cluttered_iou_mean"] = cluttered["iou_mean"]
             figures["epoch"] = epoch + 1
             history.append(figures)
             print(f"[layout train] epoch {epoch + 1} held-out {figures}", flush=True)
-            if figures["iou_mean"] > best["iou_mean"]:
+            if selection_iou(figures) > selection_iou(best):
                 best = figures
                 _save_checkpoint(run_dir / "best.pt", {"model": model.state_dict(), **figures})
             checkpoint()
