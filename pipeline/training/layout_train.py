@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -396,12 +397,10 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             },
         )
 
-    start, first_step = time.perf_counter(), step
-    running: dict[str, float] = {}
-    while step < total_steps:
+    def batch_of(step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Step ``step``'s augmented batch: it depends on the seed and the step alone."""
         epoch, within = divmod(step, steps_per_epoch)
         order = np.random.default_rng([seed, epoch]).permutation(n)
-        model.train()
         index = np.sort(order[within * batch : (within + 1) * batch])
         generator = torch.Generator().manual_seed(seed * 1000003 + step)
         labels = (
@@ -409,13 +408,25 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             if settings.get("surface_randomisation") and "labels" in train_split
             else None
         )
-        images, targets = augment(
+        return augment(
             *to_tensors(train_split, index),
             generator,
             labels,
             bool(settings.get("detail_texture")),
             bool(settings.get("clutter")),
         )
+
+    start, first_step = time.perf_counter(), step
+    running: dict[str, float] = {}
+    # the next batch is augmented in a thread while the network trains on this one
+    prefetch = ThreadPoolExecutor(1)
+    upcoming = prefetch.submit(batch_of, step)
+    while step < total_steps:
+        epoch = step // steps_per_epoch
+        images, targets = upcoming.result()
+        if step + 1 < total_steps:
+            upcoming = prefetch.submit(batch_of, step + 1)
+        model.train()
         parts = losses(model(images), targets, height)
         optimizer.zero_grad()
         parts["total"].backward()
@@ -448,6 +459,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             checkpoint()
         elif step % int(settings["checkpoint_every"]) == 0:
             checkpoint()
+    prefetch.shutdown()
     return best_checkpoint(config)
 
 
