@@ -283,12 +283,12 @@ def load_onnx_weights(model: LayoutNet, path: Path, sha256: str, images: np.ndar
                 raise RuntimeError(
                     f"{path}: a convolution of shape {weight.shape}, not {tuple(conv.weight.shape)}"
                 )
-            conv.weight.copy_(torch.from_numpy(weight))
+            conv.weight.copy_(torch.tensor(weight))
             if bn is None:
-                conv.bias.copy_(torch.from_numpy(bias))
+                conv.bias.copy_(torch.tensor(bias))
                 continue
             bn.weight.fill_(1.0)
-            bn.bias.copy_(torch.from_numpy(bias))
+            bn.bias.copy_(torch.tensor(bias))
             bn.running_mean.zero_()
             bn.running_var.fill_(1.0 - bn.eps)
         hooks = [
@@ -353,7 +353,8 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
 
     model = build(config["model"], height)
     parent = settings.get("init_from_config")
-    if settings.get("init_from_onnx"):  # fine-tuning a shipped model, whose checkpoints are gone
+    resuming = (Path(settings["checkpoint_dir"]) / "last.pt").is_file()
+    if settings.get("init_from_onnx") and not resuming:  # fine-tuning a shipped model
         start_model = settings["init_from_onnx"]
         load_onnx_weights(
             model, Path(start_model["path"]), start_model["sha256"], val_split["images"][:64]
