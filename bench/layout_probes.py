@@ -5,7 +5,8 @@ clutter at a time, and the benchmark tour's panoramas with one surface painted f
 
 * Held-out synthetic homes (the config's ``val`` split; one view): 2D IoU mean / median as
   rendered, then with each part of ``pipeline.training.clutter`` alone (a fixed seed per
-  pano), with the nadir blacked out below fixed rows, and with all the clutter at once.
+  pano), with another pano's ceiling pixels pasted over the pano's, with the nadir blacked
+  out below fixed rows, and with all the clutter at once.
 * Benchmark tour (measurement only, nothing is chosen by it): 2D IoU against ZInD's
   ``layout_raw`` as photographed, then with the floor, the ceiling, the walls or all three
   painted in one flat colour each (their median), the regions cut out by the true layout.
@@ -68,6 +69,11 @@ def synthetic_probes(model: LayoutModel, config: Path) -> None:
 
         return paint
 
+    def paste_ceiling(image: np.ndarray, other: int) -> None:
+        """Another pano's ceiling pixels over this one: a ceiling line that belies the floor."""
+        mask = split["labels"][other] == clutter.CEILING_CODE
+        image[mask] = split["images"][other][mask].astype(np.float32) / 255.0
+
     def one(part: Callable) -> Callable:
         return lambda image, labels, floor_v, corner, rng: part(image, rng)
 
@@ -87,6 +93,9 @@ def synthetic_probes(model: LayoutModel, config: Path) -> None:
             image, floor_v, rng
         ),
         "nadir patch (random)": one(clutter._nadir),
+        "ceiling pixels of another pano": lambda image, labels, floor_v, corner, rng: paste_ceiling(
+            image, int(rng.integers(len(split["images"])))
+        ),
         **{f"nadir black below row {s:.2f}": nadir_below(s) for s in (0.95, 0.93, 0.92, 0.91)},
     }
     print(f"held-out synthetic, {len(split['images'])} panos, one view: 2D IoU mean / median")
