@@ -135,6 +135,8 @@ class LayoutTrain(_Strict):
     detail_texture: bool = False
     #: photographs' clutter painted on the renders (``pipeline.training.clutter``)
     clutter: bool = False
+    #: share of training images given another image's ceiling (``layout_train.augment``)
+    ceiling_paste: float = Field(0.0, ge=0, le=1)
     init_from_config: str | None = None
     #: start from an exported model (its file and sha256) instead of a run's checkpoint
     init_from_onnx: OnnxStart | None = None

@@ -108,11 +108,15 @@ def augment(
     labels: torch.Tensor | None = None,
     detail: bool = False,
     with_clutter: bool = False,
+    ceiling_paste: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Random yaw (a roll of columns), mirror, surface randomisation (where ``labels`` are
     given, see :func:`randomise_surfaces`), with ``with_clutter`` the photographs' clutter
-    (:func:`pipeline.training.clutter.add_clutter`, also needs ``labels``) and camera-like
-    photometric changes.
+    (:func:`pipeline.training.clutter.add_clutter`, also needs ``labels``), with probability
+    ``ceiling_paste`` another image's ceiling pixels over an image's (a ceiling line that
+    belies the floor, so the floor boundary is read from the floor; that image's ceiling
+    target then weighs nothing, ``targets["ceiling_weight"]``) and camera-like photometric
+    changes.
 
     Rolling and mirroring move every per-column target with its column; a mirror keeps
     rows. Photometric changes stand in for real cameras' exposure, white balance,
@@ -123,6 +127,7 @@ def augment(
     flips = torch.rand(b, generator=generator) < 0.5
     out_images = torch.empty_like(images)
     out_targets = {key: torch.empty_like(value) for key, value in targets.items()}
+    moved_labels = []
     for k in range(b):
         shift = int(shifts[k])
         image = torch.roll(images[k], shift, dims=-1)
@@ -134,6 +139,7 @@ def augment(
             label = torch.roll(labels[k], shift, dims=-1)
             if flips[k]:
                 label = torch.flip(label, dims=[-1])
+            moved_labels.append(label)
             image = randomise_surfaces(image, label, generator, detail)
             if with_clutter:
                 rng = np.random.default_rng(int(torch.randint(0, 2**31, (1,), generator=generator)))
@@ -148,6 +154,17 @@ def augment(
         out_images[k] = image
         for key, value in moved.items():
             out_targets[key][k] = value
+    if ceiling_paste > 0 and moved_labels and b > 1:
+        pasted = torch.rand(b, generator=generator) < ceiling_paste
+        others = (torch.arange(b) + 1 + torch.randint(0, b - 1, (b,), generator=generator)) % b
+        sources = out_images.clone()
+        weight = torch.ones(b)
+        for k in torch.nonzero(pasted).flatten().tolist():
+            source = int(others[k])
+            ceiling = moved_labels[source] == clutter.CEILING_CODE
+            out_images[k] = torch.where(ceiling, sources[source], out_images[k])
+            weight[k] = 0.0
+        out_targets["ceiling_weight"] = weight
 
     def draw(*shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=generator)
@@ -177,7 +194,14 @@ def losses(out: torch.Tensor, targets: dict[str, torch.Tensor], height: int) -> 
     scale_px = torch.exp(log_scale) * height
     floor_error = (floor - targets["floor_v"]).abs() * height
     floor_nll = (floor_error / scale_px + torch.log(scale_px)).mean()
-    ceiling_l1 = ((ceiling - targets["ceiling_v"]).abs() * height).mean()
+    ceiling_error = (ceiling - targets["ceiling_v"]).abs() * height
+    weight = targets.get("ceiling_weight")
+    if weight is None:
+        ceiling_l1 = ceiling_error.mean()
+    else:
+        ceiling_l1 = (ceiling_error * weight[:, None]).sum() / (
+            weight.sum() * ceiling_error.shape[1]
+        ).clamp_min(1.0)
     corner = F.binary_cross_entropy_with_logits(
         out[:, 3], targets["corner"], pos_weight=torch.tensor(4.0)
     )
@@ -415,6 +439,7 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
             labels,
             bool(settings.get("detail_texture")),
             bool(settings.get("clutter")),
+            float(settings.get("ceiling_paste", 0.0)),
         )
 
     start, first_step = time.perf_counter(), step
