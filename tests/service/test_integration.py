@@ -278,7 +278,7 @@ def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
     after, done = ProgressLog(), restarted.json()
     deadline = time.monotonic() + 90
     while done["state"] not in ("succeeded", "failed") and time.monotonic() < deadline:
-        time.sleep(0.1)
+        time.sleep(0.02)  # a chunk verifies in a few tenths of a second: sample it often
         done = after.add(get_job(stack, job["id"]))
     assert done["state"] == "succeeded", done
     after.check(moving=("verify",))
