@@ -1,8 +1,8 @@
 """What real photographs of rooms have and the renders lack, painted onto a training render.
 
-Each is something the layout model was measured to be brittle to on held-out synthetic
-homes (``docs/experiments.md``, "What breaks the model"), taken from what the real
-panoramas show beside the renders:
+Each is taken from what the real panoramas show beside the renders, and what each costs
+the model on held-out synthetic homes is measured by ``bench/layout_probes.py``
+(``docs/experiments.md``, "What breaks the model"):
 
 * the nadir patch: real 360 cameras blank, blur or black out the tripod below a row
   that varies from camera to camera (the renders' tripod band starts near 0.94);
@@ -22,9 +22,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-FLOOR_CODES = (1, 2)  # render.LABEL_CODES own_floor, other_floor
-CEILING_CODE = 3
-WALL_CODE = 4
+from pipeline.synth.render import LABEL_CODES
+
+FLOOR_CODES = (LABEL_CODES["own_floor"], LABEL_CODES["other_floor"])
+CEILING_CODE = LABEL_CODES["ceiling"]
+WALL_CODE = LABEL_CODES["wall"]
 #: Seed of the cluttered copy of the held-out homes (training's epoch choice, the benchmark).
 HELDOUT_SEED = 7
 
