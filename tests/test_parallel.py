@@ -77,10 +77,17 @@ def test_opencv_threads_are_set_for_the_block_and_given_back() -> None:
     assert cv2.getNumThreads() == before
 
 
-def test_bev_views_rendered_on_two_threads_are_those_of_one(tmp_path) -> None:
+def test_bev_views_rendered_on_two_threads_are_those_of_one_with_the_same_progress(
+    tmp_path,
+) -> None:
     tour = load_tour(write_tour(tmp_path / "tour", *two_room_scene()), layouts="gt")
-    one, two = render_tour_bevs(tour), render_tour_bevs(tour, threads=2)
+    heard_one: list[float] = []
+    heard_two: list[float] = []
+    one = render_tour_bevs(tour, heard_one.append)
+    two = render_tour_bevs(tour, heard_two.append, threads=2)
     assert list(one) == list(two) == tour.pano_ids
+    n = len(tour.pano_ids)
+    assert heard_one == heard_two == [(k + 1) / n for k in range(n)]  # pano by pano
     for pano in tour.pano_ids:
         for plane in ("floor", "floor_mask", "ceiling", "ceiling_mask"):
             assert np.array_equal(getattr(one[pano], plane), getattr(two[pano], plane))

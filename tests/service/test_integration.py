@@ -237,16 +237,17 @@ def test_bad_tour_fails_with_the_reason(stack: Service, synth_tour: Path, tmp_pa
 
 
 def test_progress_cancel_and_restart(stack: Service, big_tour: Path) -> None:
-    """Progress is reported while the job runs (bev per pano, verify per chunk); a cancel
-    stops the running stage promptly; a restart resumes where it stopped."""
+    """Progress is reported while the job runs (verify inside its chunks; bev's per-pano
+    figures are checked in test_parallel, as this tour's views take less than one progress
+    interval); a cancel stops the running stage promptly; a restart resumes where it stopped."""
     job = submit(stack, big_tour, BIG_OPTIONS)
     before = ProgressLog()
     deadline = time.monotonic() + 60
     while not (job["stage"] == "verify" and job["stages"]["verify"]["progress"] > 0):
         assert job["state"] in ("queued", "running") and time.monotonic() < deadline, job
-        time.sleep(0.02)  # bev takes a few tenths of a second here: sample it often
+        time.sleep(0.02)
         job = before.add(get_job(stack, job["id"]))
-    before.check(moving=("bev",))
+    before.check(moving=())
     assert len({p for p in before.overall if 0 < p < 1}) >= 5, before.overall
     log = stack.logs / "worker0.log"
 
