@@ -74,6 +74,9 @@ def synthetic_probes(model: LayoutModel, config: Path) -> None:
         mask = split["labels"][other] == clutter.CEILING_CODE
         image[mask] = split["images"][other][mask].astype(np.float32) / 255.0
 
+    def all_clutter(image, labels, floor_v, corner, rng) -> None:
+        image[:] = clutter.add_clutter(image, labels, floor_v, corner, rng)
+
     def one(part: Callable) -> Callable:
         return lambda image, labels, floor_v, corner, rng: part(image, rng)
 
@@ -97,6 +100,7 @@ def synthetic_probes(model: LayoutModel, config: Path) -> None:
             image, int(rng.integers(len(split["images"])))
         ),
         **{f"nadir black below row {s:.2f}": nadir_below(s) for s in (0.95, 0.93, 0.92, 0.91)},
+        "all the clutter (add_clutter)": all_clutter,
     }
     print(f"held-out synthetic, {len(split['images'])} panos, one view: 2D IoU mean / median")
     for name, probe in probes.items():
@@ -112,17 +116,6 @@ def synthetic_probes(model: LayoutModel, config: Path) -> None:
                 )
             )
         print(f"  {name:<32} {np.mean(ious):.3f} / {np.median(ious):.3f}", flush=True)
-    cluttered = clutter.cluttered_split(split, clutter.HELDOUT_SEED)
-    ious = [
-        polygon_iou_of(
-            model,
-            cluttered[k].astype(np.float32) / 255.0,
-            float(split["camera_height_m"][k]),
-            split["polygon_points"][offsets[k] : offsets[k + 1]].astype(np.float64),
-        )
-        for k in range(len(cluttered))
-    ]
-    print(f"  {'all the clutter (add_clutter)':<32} {np.mean(ious):.3f} / {np.median(ious):.3f}")
 
 
 def real_probes(model: LayoutModel, benchmark: Path) -> None:

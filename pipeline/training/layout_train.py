@@ -376,9 +376,13 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
     print(f"[layout train] {n} training panos, {len(val_split['images'])} held-out", flush=True)
 
     model = build(config["model"], height)
+    run_dir = Path(settings["checkpoint_dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    last = run_dir / "last.pt"
     parent = settings.get("init_from_config")
-    resuming = (Path(settings["checkpoint_dir"]) / "last.pt").is_file()
-    if settings.get("init_from_onnx") and not resuming:  # fine-tuning a shipped model
+    if last.is_file():
+        pass  # a resumed run takes its weights from its own checkpoint below
+    elif settings.get("init_from_onnx"):  # fine-tuning a shipped model
         start_model = settings["init_from_onnx"]
         load_onnx_weights(
             model, Path(start_model["path"]), start_model["sha256"], val_split["images"][:64]
@@ -397,9 +401,6 @@ def train(config: dict) -> tuple[torch.nn.Module, dict]:
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
         optimizer, max_lr=float(settings["lr"]), total_steps=total_steps, pct_start=0.1
     )
-    run_dir = Path(settings["checkpoint_dir"])
-    run_dir.mkdir(parents=True, exist_ok=True)
-    last = run_dir / "last.pt"
     step, history, best = 0, [], {"epoch": -1, "iou_mean": -1.0}
     if last.is_file():
         state = torch.load(last, weights_only=False)
