@@ -64,6 +64,21 @@ def _columns(truth: writer.PanoTruth, noise_px: float = 0.0, seed: int = 0) -> n
     return out
 
 
+def test_a_counter_moves_the_floor_target_and_leaves_the_ceiling_on_the_wall():
+    walls = np.array([(-1.5, -1.0), (2.5, -1.0), (2.5, 2.0), (-1.5, 2.0)])
+    # a 0.6 m deep counter along the wall x = 2.5: the layout follows its front
+    layout = np.array([(-1.5, -1.0), (1.9, -1.0), (1.9, 2.0), (-1.5, 2.0)])
+    plain, behind = column_targets(_truth(walls), WIDTH), _truth(layout)
+    behind.wall_polygon = walls
+    counter = column_targets(behind, WIDTH)
+    theta = project.column_azimuths(WIDTH)
+    facing = np.abs(theta) < np.deg2rad(20)  # columns that look at the counter (+x)
+    away = np.abs(theta) > np.deg2rad(70)  # columns that meet the other walls
+    assert np.all(counter.floor_v[facing] > plain.floor_v[facing] + 0.01)  # nearer: lower
+    np.testing.assert_allclose(counter.floor_v[away], plain.floor_v[away])
+    np.testing.assert_allclose(counter.ceiling_v, plain.ceiling_v)
+
+
 RECTANGLE = [(-1.5, -1.0), (2.5, -1.0), (2.5, 2.0), (-1.5, 2.0)]
 L_SHAPE = [(-1.5, -1.0), (3.5, -1.0), (3.5, 1.0), (1.0, 1.0), (1.0, 3.0), (-1.5, 3.0)]
 # a rectangle whose upper right corner is cut by a 45-degree wall

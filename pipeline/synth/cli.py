@@ -62,6 +62,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("--furnished", action="store_true", help="add furniture-like boxes")
     parser.add_argument(
+        "--built-ins",
+        action="store_true",
+        help="kitchen counters, vanities and tubs in every home; the layouts follow their "
+        "fronts, as real layouts are annotated",
+    )
+    parser.add_argument(
+        "--corridors", action="store_true", help="hallways as narrow as real ones (1.1-1.45 m)"
+    )
+    parser.add_argument(
         "--layout-noise",
         type=float,
         nargs="?",
@@ -93,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         width=args.size[0],
         height=args.size[1],
         furnished=args.furnished,
+        built_ins=args.built_ins,
+        corridors=args.corridors,
         layout_noise=args.layout_noise,
         preview=args.preview,
         labels=args.labels,

@@ -31,6 +31,8 @@ class SynthOptions:
     jpeg_quality: int | None = None  # None: drawn per pano
     door_width_m: float | None = None  # every interior door this wide; None: 0.7-1.0 m each
     twin_share: float = 0.0  # chance that a cell is cut exactly in half (twin rooms)
+    built_ins: bool = False  # kitchen counters, vanities, tubs; layouts follow their fronts
+    corridors: bool = False  # hallways as narrow as real ones
 
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
@@ -95,6 +97,8 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
             options.furnished,
             options.door_width_m,
             options.twin_share,
+            options.built_ins,
+            options.corridors,
         ),
     )
     truths = writer.pano_truths(home)

@@ -34,6 +34,8 @@ FLOOR_MATERIALS = ("wood", "tile", "carpet", "concrete")
 
 MIN_CELL_WIDTH_M = 1.6
 PANO_WALL_CLEARANCE_M = 0.4
+#: boxes stand this far in front of their wall
+BUILT_IN_WALL_GAP_M = 0.03
 
 
 @dataclass
@@ -46,6 +48,12 @@ class GenOptions:
     door_width_m: float | None = None
     #: chance that a cell is cut exactly in half, which makes twin rooms
     twin_share: float = 0.0
+    #: kitchen counters, bathroom vanities and tubs in every home, furnished or not; a pano's
+    #: layout then follows their fronts (``Home.layout_polygon``)
+    built_ins: bool = False
+    #: hallways as narrow as real ones (1.1-1.4 m between the walls), the rest of a wide
+    #: hallway cell becoming a closet, a bathroom or a bedroom
+    corridors: bool = False
 
 
 @dataclass
@@ -96,9 +104,12 @@ class Box:
     """A furniture-like box standing on the floor of a room."""
 
     room: int
-    corners: np.ndarray  # (4, 2) counter-clockwise
+    corners: np.ndarray  # (4, 2) counter-clockwise; corners[0:2] along the wall
     height_m: float
     colour: tuple[float, float, float]
+    #: fixed to the wall (a kitchen counter, a vanity, a tub): annotations of a room's
+    #: floor-wall boundary follow its front, as they do in real homes' layouts
+    built_in: bool = False
 
 
 @dataclass
@@ -122,6 +133,26 @@ class Home:
 
     def room_wdos(self, room: int) -> list[tuple[Wdo, np.ndarray]]:
         return [(w, w.faces[room]) for w in self.wdos if room in w.faces]
+
+    def layout_polygon(self, room: int) -> np.ndarray:
+        """The room's outline as its layout is annotated: the walls, and the fronts of the
+        built-ins standing against them (world frame, counter-clockwise)."""
+        shape = self.rooms[room].shape
+        fixed = [b for b in self.boxes if b.room == room and b.built_in]
+        if not fixed:
+            return self.rooms[room].polygon
+        footprints = []
+        for box in fixed:
+            # pushed back through the gap to the wall, so the front is all that is left
+            back = box.corners[0] - box.corners[3]
+            back = back / np.linalg.norm(back) * 2 * BUILT_IN_WALL_GAP_M
+            footprints.append(Polygon(box.corners + np.array([back, back, [0, 0], [0, 0]])))
+        # runs a hand's width apart read as one (an L-shaped counter, a vanity beside a tub)
+        closed = unary_union(footprints).buffer(0.06, join_style=2).buffer(-0.06, join_style=2)
+        shape = shape.difference(closed)
+        if shape.geom_type != "Polygon":  # never split a room; keep the largest part
+            shape = max(shape.geoms, key=lambda g: g.area)
+        return clean_ring(shape)
 
 
 # ---------------------------------------------------------------- polygon helpers
@@ -320,6 +351,49 @@ def _labels(rng: np.random.Generator, cells: list[Polygon]) -> list[str]:
     for k in small[n_closets : n_closets + n_baths]:
         labels[k] = "bathroom"
     return labels
+
+
+def _corridors(
+    rng: np.random.Generator, cells: list[Polygon], labels: list[str]
+) -> tuple[list[Polygon], list[str]]:
+    """Each hallway cell wider than a real hallway cut along its length: a strip 1.35-1.55 m
+    wide (1.1-1.45 m between the walls, whatever their thickness) stays the hallway; the rest
+    joins the neighbour it shares most wall with or, when none takes it and it is big enough,
+    becomes a room of its own (a closet, a bathroom or a bedroom by its size)."""
+    cells, labels = list(cells), list(labels)
+    for k in [k for k, label in enumerate(labels) if label == "hallway"]:
+        minx, miny, maxx, maxy = cells[k].bounds
+        along_x = (maxx - minx) >= (maxy - miny)
+        normal = np.array([0.0, 1.0]) if along_x else np.array([1.0, 0.0])
+        low, high = (miny, maxy) if along_x else (minx, maxx)
+        strip = rng.uniform(1.35, 1.55)
+        at_low = rng.random() < 0.5
+        edge = low + strip if at_low else high - strip
+        point = np.array([0.0, edge]) if along_x else np.array([edge, 0.0])
+        hall = cells[k].intersection(_half_plane(point, -normal if at_low else normal))
+        rest = cells[k].intersection(_half_plane(point, normal if at_low else -normal))
+        if hall.geom_type != "Polygon" or rest.geom_type != "Polygon" or rest.area < 0.2:
+            continue
+        if _min_width(hall) < 1.3:
+            continue
+        shares = [
+            (rest.boundary.intersection(c.buffer(1e-5)).length, j)
+            for j, c in enumerate(cells)
+            if j != k
+        ]
+        joined = False
+        for length, j in sorted(shares, reverse=True)[:2]:
+            union = unary_union([cells[j], rest])
+            if length > 0.5 and union.geom_type == "Polygon" and len(clean_ring(union)) <= 10:
+                cells[j], cells[k], joined = union, hall, True
+                break
+        if not joined and _min_width(rest) >= MIN_CELL_WIDTH_M and rest.area >= 2.5:
+            cells[k] = hall
+            cells.append(rest)
+            labels.append(
+                "closet" if rest.area < 3.5 else "bathroom" if rest.area < 6.5 else "bedroom"
+            )
+    return cells, labels
 
 
 def _floor_material(rng: np.random.Generator, label: str) -> str:
@@ -612,8 +686,58 @@ def _connect(
     return wdos
 
 
+def _against_wall(
+    rng: np.random.Generator,
+    room: Room,
+    width: tuple[float, float],
+    depth: tuple[float, float],
+    avoid: list,
+    placed: list[Polygon],
+) -> np.ndarray | None:
+    """Corners of a box of a random width and depth against a random wall of ``room`` that
+    keeps clear of doors and leaves (``avoid``) and of the boxes already ``placed``."""
+    ring = room.polygon
+    k = int(rng.integers(len(ring)))
+    a, b = ring[k], ring[(k + 1) % len(ring)]
+    length = float(np.linalg.norm(b - a))
+    if length < max(1.0, width[0] + 0.2):
+        return None
+    d = (b - a) / length
+    inward = np.array([-d[1], d[0]])
+    w = rng.uniform(width[0], min(width[1], length - 0.2))
+    depth_m = rng.uniform(*depth)
+    start = rng.uniform(0.05, length - 0.05 - w)
+    p0 = a + d * start + inward * BUILT_IN_WALL_GAP_M
+    corners = np.array([p0, p0 + d * w, p0 + d * w + inward * depth_m, p0 + inward * depth_m])
+    poly = Polygon(corners)
+    if not room.shape.buffer(-0.01).contains(poly):
+        return None
+    if any(poly.distance(o) < 0.5 for o in avoid) or any(poly.distance(o) < 0.1 for o in placed):
+        return None
+    return corners
+
+
+#: built-in fixtures per room type: (width, depth, height range m, colours, how many)
+BUILT_INS = {
+    "kitchen": [
+        ((0.8, 3.5), (0.55, 0.65), (0.88, 0.92),
+         [(0.85, 0.85, 0.83), (0.55, 0.33, 0.15), (0.35, 0.36, 0.38), (0.7, 0.5, 0.3)], (1, 3)),
+    ],
+    "bathroom": [
+        ((0.6, 1.6), (0.5, 0.6), (0.78, 0.9),
+         [(0.9, 0.9, 0.88), (0.55, 0.33, 0.15), (0.75, 0.6, 0.4)], (1, 1)),
+        ((1.4, 1.7), (0.7, 0.8), (0.45, 0.6), [(0.93, 0.93, 0.92)], (0, 1)),
+    ],
+}  # fmt: skip
+
+
 def _boxes(
-    rng: np.random.Generator, rooms: list[Room], wdos: list[Wdo], camera_height: float
+    rng: np.random.Generator,
+    rooms: list[Room],
+    wdos: list[Wdo],
+    camera_height: float,
+    furnished: bool,
+    built_ins: bool,
 ) -> list[Box]:
     keep_clear = [LineString(f) for w in wdos for f in w.faces.values() if w.bottom_m < 0.8]
     keep_clear += [LineString(w.leaf) for w in wdos if w.leaf is not None]
@@ -621,36 +745,41 @@ def _boxes(
     for room in rooms:
         if room.label in ("closet", "hallway"):
             continue
-        shape = room.shape
-        ring = room.polygon
         placed: list[Polygon] = []
+        if built_ins and room.label in BUILT_INS:
+            for width, depth, heights, colours, (lo, hi) in BUILT_INS[room.label]:
+                wanted = int(rng.integers(lo, hi + 1))
+                count = 0
+                for _ in range(6 * wanted):
+                    if count >= wanted:
+                        break
+                    corners = _against_wall(rng, room, width, depth, keep_clear, placed)
+                    if corners is None:
+                        continue
+                    placed.append(Polygon(corners))
+                    colour = colours[int(rng.integers(len(colours)))]
+                    height = float(rng.uniform(*heights))
+                    boxes.append(Box(room.index, corners, height, colour, built_in=True))
+                    count += 1
+            continue  # a room with built-ins gets no loose furniture
+        if not furnished:
+            continue
         kitchen = room.label == "kitchen"
         wanted = int(rng.integers(3, 7)) if kitchen else int(rng.integers(1, 5))
         for _ in range(4 * wanted):  # a few tries per box; many do not fit
             if len(placed) >= wanted:
                 break
-            k = int(rng.integers(len(ring)))
-            a, b = ring[k], ring[(k + 1) % len(ring)]
-            length = float(np.linalg.norm(b - a))
-            if length < 1.0:
-                continue
-            d = (b - a) / length
-            inward = np.array([-d[1], d[0]])
-            width = rng.uniform(0.5, min(3.0 if kitchen else 2.0, length - 0.2))
-            depth = rng.uniform(0.55, 0.65) if kitchen else rng.uniform(0.4, 0.9)
-            start = rng.uniform(0.05, length - 0.05 - width)
-            p0 = a + d * start + inward * 0.03
-            corners = np.array(
-                [p0, p0 + d * width, p0 + d * width + inward * depth, p0 + inward * depth]
+            corners = _against_wall(
+                rng,
+                room,
+                (0.5, 3.0 if kitchen else 2.0),
+                (0.55, 0.65) if kitchen else (0.4, 0.9),
+                keep_clear,
+                placed,
             )
-            poly = Polygon(corners)
-            if not shape.buffer(-0.01).contains(poly):
+            if corners is None:
                 continue
-            if any(poly.distance(o) < 0.5 for o in keep_clear):
-                continue
-            if any(poly.distance(o) < 0.1 for o in placed):
-                continue
-            placed.append(poly)
+            placed.append(Polygon(corners))
             if kitchen:  # counters: cabinet fronts in one of a few finishes
                 height = 0.9
                 colour = [(0.85, 0.85, 0.83), (0.55, 0.33, 0.15), (0.35, 0.36, 0.38)][
@@ -768,6 +897,8 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
     if rng.random() < 0.3:
         _chamfer(rng, cells, footprint)
     labels = _labels(rng, cells)
+    if options.corridors:
+        cells, labels = _corridors(rng, cells, labels)
     if rng.random() < 0.35:
         choices = [
             k for k, lab in enumerate(labels) if lab in ("living room", "bedroom", "dining room")
@@ -815,7 +946,7 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
     for w in wdos:
         if w.kind == "door" and not w.exterior:
             _door_leaf(rng, w, rooms)
-    boxes = _boxes(rng, rooms, wdos, camera_height) if options.furnished else []
+    boxes = _boxes(rng, rooms, wdos, camera_height, options.furnished, options.built_ins)
     panos = _panos(rng, rooms, wdos, boxes, options.panos_per_room)
     if any(not any(p.room == r.index for p in panos) for r in rooms):
         return None

@@ -10,7 +10,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
-from shapely.geometry import Polygon
+from shapely.geometry import LinearRing, Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.synth import project
@@ -44,6 +44,9 @@ class PanoTruth:
     #: ceiling plane in the pano frame: height z0 + gradient . q at pano point q
     ceiling_z0: float = 0.0
     ceiling_gradient: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: the room's walls where built-ins make ``polygon`` (the layout) differ: the ceiling
+    #: meets these
+    wall_polygon: np.ndarray | None = None
 
     @property
     def ceiling_flat(self) -> bool:
@@ -53,16 +56,28 @@ class PanoTruth:
         return self.ceiling_z0 + np.asarray(points) @ self.ceiling_gradient
 
 
+def _onto_outline(outline: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """A W/D/O face moved onto the layout outline where a built-in stands in front of its
+    wall (a window over a counter), as an annotation of that outline places it."""
+    ring = LinearRing(outline)
+    if all(ring.distance(Point(*end)) < 1e-3 for end in face):
+        return face
+    return np.array([ring.interpolate(ring.project(Point(*end))).coords[0] for end in face])
+
+
 def pano_truths(home: Home) -> list[PanoTruth]:
     out = []
     for spec in home.panos:
         iTw = cv.inverse(spec.wTi)
         room = home.rooms[spec.room]
+        outline = home.layout_polygon(spec.room)
         # world p = R q + t: z0 + g.p = (z0 + g.t) + (R^T g).q
         z0, gradient = room.ceiling_plane
         rotation = cv.rotation_matrix(float(spec.wTi[2]))
         wdos = []
         for w, face in home.room_wdos(spec.room):
+            if outline is not room.polygon:
+                face = _onto_outline(outline, face)
             a, b = cv.transform_points(iTw, face)
             wdos.append(PanoWdo(w.kind, a, b, w.bottom_m, w.top_m))
         out.append(
@@ -70,13 +85,14 @@ def pano_truths(home: Home) -> list[PanoTruth]:
                 spec.stem,
                 spec.room,
                 spec.wTi,
-                cv.transform_points(iTw, room.polygon),
+                cv.transform_points(iTw, outline),
                 wdos,
                 home.camera_height_m,
                 room.ceiling_m,
                 room.label,
                 float(z0 + gradient @ spec.wTi[:2]),
                 rotation.T @ gradient,
+                None if outline is room.polygon else cv.transform_points(iTw, room.polygon),
             )
         )
     return out

@@ -110,6 +110,10 @@ class LayoutData(_Strict):
     render_size: tuple[int, int]
     input_size: tuple[int, int]
     workers: int = Field(1, ge=1)
+    #: kitchen counters, vanities and tubs in every home, the layout following their fronts
+    built_ins: bool = False
+    #: hallways as narrow as real ones
+    corridors: bool = False
 
 
 class LayoutModel(_Strict):

@@ -62,8 +62,11 @@ def column_targets(truth: writer.PanoTruth, width: int) -> ColumnTargets:
     distance = project.ray_distances(truth.polygon, theta)
     points = np.stack([distance * np.cos(theta), distance * np.sin(theta)], axis=1)
     _, floor_v = cv.floor_points_to_boundary(points, h)
-    ceiling_z = truth.ceiling_at(points)
-    ceiling_v = cv.elevation_to_row(np.arctan2(ceiling_z - h, distance))
+    walls = truth.polygon if truth.wall_polygon is None else truth.wall_polygon
+    wall_distance = project.ray_distances(walls, theta)
+    wall_points = np.stack([wall_distance * np.cos(theta), wall_distance * np.sin(theta)], axis=1)
+    ceiling_z = truth.ceiling_at(wall_points)
+    ceiling_v = cv.elevation_to_row(np.arctan2(ceiling_z - h, wall_distance))
 
     columns = np.arange(width)
     corner = np.zeros(width)
@@ -96,7 +99,13 @@ def home_options(seed: int, data: dict) -> GenOptions:
     lo, hi = data["rooms"]
     rooms = int(rng.integers(lo, hi + 1))
     furnished = bool(rng.random() < float(data["furnished_fraction"]))
-    return GenOptions(rooms, tuple(data["panos_per_room"]), furnished)
+    return GenOptions(
+        rooms,
+        tuple(data["panos_per_room"]),
+        furnished,
+        built_ins=bool(data.get("built_ins")),
+        corridors=bool(data.get("corridors")),
+    )
 
 
 def render_home(seed: int, data: dict) -> dict[str, np.ndarray]:

@@ -14,7 +14,7 @@ from pipeline import conventions as cv
 from pipeline.cli import main as synth_main
 from pipeline.synth import project, render, writer
 from pipeline.synth.generate import SynthOptions, generate_tour
-from pipeline.synth.home import GenOptions, generate_home
+from pipeline.synth.home import GenOptions, _min_width, generate_home
 from pipeline.synth.scene import build_scene
 from pipeline.tour import load_tour
 
@@ -23,10 +23,14 @@ SEEDS = range(12)
 
 @pytest.fixture(scope="module")
 def homes():
-    # a spread of sizes; generation alone is fast (no rendering)
+    # a spread of sizes, and homes with real homes' built-ins and hallways; generation alone
+    # is fast (no rendering)
     return [
         generate_home(seed, GenOptions(rooms=3 + (seed * 5) % 18, furnished=seed % 3 == 0))
         for seed in SEEDS
+    ] + [
+        generate_home(seed, GenOptions(rooms=6 + seed % 8, built_ins=True, corridors=True))
+        for seed in SEEDS[:6]
     ]
 
 
@@ -44,8 +48,9 @@ def _cyclic_equal(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
 
 
 def test_room_count_and_labels(homes):
-    for seed, home in zip(SEEDS, homes, strict=True):
+    for seed, home in zip(SEEDS, homes, strict=False):  # corridors may add a room: not those
         assert len(home.rooms) == 3 + (seed * 5) % 18
+    for home in homes:
         assert sum(r.label == "living room" for r in home.rooms) == 1
         for room in home.rooms:
             shape = room.shape
@@ -298,3 +303,69 @@ def test_rerun_into_the_same_folder_leaves_no_stale_panos(tmp_path):
     second = generate_tour(tmp_path, SynthOptions(seed=2, rooms=3, width=512, height=256))
     tour = load_tour(tmp_path, layouts="horizon_net")
     assert sorted(tour.pano_ids) == sorted(t.stem for t in second.truths)
+
+
+def test_built_ins_shape_the_layout_not_the_walls():
+    """Kitchen counters, vanities and tubs stand against the walls; a pano's layout follows
+    their fronts (as real layouts are annotated) while the ceiling still meets the walls."""
+    plain = generate_home(3, GenOptions(rooms=8))
+    assert all(np.array_equal(plain.layout_polygon(r.index), r.polygon) for r in plain.rooms)
+    with_fixtures = 0
+    for seed in range(6):
+        home = generate_home(seed, GenOptions(rooms=8, built_ins=True))
+        fixed = [b for b in home.boxes if b.built_in]
+        assert all(home.rooms[b.room].label in ("kitchen", "bathroom") for b in fixed)
+        for truth, spec in zip(writer.pano_truths(home), home.panos, strict=True):
+            room = home.rooms[spec.room]
+            boxes = [Polygon(b.corners) for b in fixed if b.room == spec.room]
+            if not boxes:
+                assert truth.wall_polygon is None
+                continue
+            with_fixtures += 1
+            layout = Polygon(truth.polygon)
+            walls = Polygon(truth.wall_polygon)
+            assert layout.is_valid and layout.area < walls.area - 0.2
+            assert abs(walls.area - room.shape.area) < 1e-6
+            world = Polygon(cv.transform_points(spec.wTi, truth.polygon))
+            for box in boxes:  # the fixture's floor is outside the layout, its front on it
+                assert world.intersection(box).area < 0.01 * box.area
+                assert world.exterior.distance(box) < 1e-6
+            assert layout.contains(Point(0.0, 0.0))
+            for w in truth.wdos:  # every W/D/O on the layout outline
+                for end in (w.start, w.end):
+                    assert layout.exterior.distance(Point(*end)) < 1e-6
+    assert with_fixtures >= 4
+
+
+def test_cli_built_ins_reach_the_written_layouts(tmp_path):
+    out = tmp_path / "t"
+    argv = ["synth", "--seed", "3", "--rooms", "5", "--size", "512x256", "--out", str(out)]
+    assert synth_main([*argv, "--built-ins"]) == 0
+    home = generate_home(3, GenOptions(rooms=5, built_ins=True))
+    assert any(b.built_in for b in home.boxes)
+    gt = load_tour(out, layouts="gt")
+    fitted = 0
+    for truth in writer.pano_truths(home):
+        written = Polygon(gt.layouts[truth.stem].polygon)
+        assert abs(written.area - Polygon(truth.polygon).area) < 0.01
+        if truth.wall_polygon is not None:  # the written layout is the built-ins' front
+            assert written.area < Polygon(truth.wall_polygon).area - 0.2
+            fitted += 1
+    assert fitted >= 1
+
+
+def test_corridors_are_as_narrow_as_real_hallways():
+    widths = [
+        _min_width(room.shape)
+        for seed in range(20)
+        for room in generate_home(seed, GenOptions(rooms=8, corridors=True)).rooms
+        if room.label == "hallway"
+    ]
+    plain = [
+        _min_width(room.shape)
+        for seed in range(20)
+        for room in generate_home(seed, GenOptions(rooms=8)).rooms
+        if room.label == "hallway"
+    ]
+    assert len(widths) >= 15
+    assert 1.1 <= np.median(widths) <= 1.45 < np.median(plain)
