@@ -10,7 +10,8 @@ clutter at a time, and the benchmark tour's panoramas with one surface painted f
 * Benchmark tour (measurement only, nothing is chosen by it): 2D IoU against ZInD's
   ``layout_raw`` as photographed, then with the floor, the ceiling, the walls or all three
   painted in one flat colour each (their median), the regions cut out by the true layout.
-  How much each surface's real appearance costs, as the model reads it.
+  How much each surface's real appearance costs, as the model reads it; an upper bound, as
+  the flat paint also draws the true boundary as a colour edge.
 """
 
 from __future__ import annotations
