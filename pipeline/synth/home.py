@@ -51,8 +51,8 @@ class GenOptions:
     #: kitchen counters, bathroom vanities and tubs in every home, furnished or not; a pano's
     #: layout then follows their fronts (``Home.layout_polygon``)
     built_ins: bool = False
-    #: hallways as narrow as real ones (1.1-1.4 m between the walls), the rest of a wide
-    #: hallway cell becoming a closet, a bathroom or a bedroom
+    #: hallways as narrow as real ones (1.1-1.45 m between the walls), the rest of a wide
+    #: hallway cell joining a neighbour (``_corridors``)
     corridors: bool = False
 
 
