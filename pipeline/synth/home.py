@@ -136,7 +136,8 @@ class Home:
 
     def layout_polygon(self, room: int) -> np.ndarray:
         """The room's outline as its layout is annotated: the walls, and the fronts of the
-        built-ins standing against them (world frame, counter-clockwise)."""
+        built-ins standing against them (world frame, counter-clockwise). A room without
+        built-ins returns its own ``polygon`` array, the very object."""
         shape = self.rooms[room].shape
         fixed = [b for b in self.boxes if b.room == room and b.built_in]
         if not fixed:

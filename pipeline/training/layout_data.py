@@ -55,18 +55,23 @@ class ColumnTargets:
     wdo: np.ndarray  # (W,) int8
 
 
+def _ray_hits(polygon: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each column's ray leaves ``polygon``: distances (W,) and points (W, 2)."""
+    distance = project.ray_distances(polygon, theta)
+    return distance, np.stack([distance * np.cos(theta), distance * np.sin(theta)], axis=1)
+
+
 def column_targets(truth: writer.PanoTruth, width: int) -> ColumnTargets:
     """Per-column targets of one pano from its ground truth (pano frame, meters)."""
     h = truth.camera_height_m
     theta = project.column_azimuths(width)
-    distance = project.ray_distances(truth.polygon, theta)
-    points = np.stack([distance * np.cos(theta), distance * np.sin(theta)], axis=1)
+    distance, points = _ray_hits(truth.polygon, theta)
     _, floor_v = cv.floor_points_to_boundary(points, h)
-    walls = truth.polygon if truth.wall_polygon is None else truth.wall_polygon
-    wall_distance = project.ray_distances(walls, theta)
-    wall_points = np.stack([wall_distance * np.cos(theta), wall_distance * np.sin(theta)], axis=1)
-    ceiling_z = truth.ceiling_at(wall_points)
-    ceiling_v = cv.elevation_to_row(np.arctan2(ceiling_z - h, wall_distance))
+    # the ceiling meets the walls, behind any built-in the layout follows
+    if truth.wall_polygon is not None:
+        distance, points = _ray_hits(truth.wall_polygon, theta)
+    ceiling_z = truth.ceiling_at(points)
+    ceiling_v = cv.elevation_to_row(np.arctan2(ceiling_z - h, distance))
 
     columns = np.arange(width)
     corner = np.zeros(width)
