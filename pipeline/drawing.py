@@ -108,7 +108,9 @@ def axis_deviation_deg(shapes: list[BaseGeometry]) -> float:
 
 def _rotate(geometry: BaseGeometry, angle: float) -> BaseGeometry:
     c, s = np.cos(angle), np.sin(angle)
-    return shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
+    turned = shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
+    # rounding can make a sliver of a valid outline cross itself, which unions refuse
+    return turned if turned.is_valid else _areal(shapely.make_valid(turned))
 
 
 def _landscape_turn(shapes: list[BaseGeometry]) -> float:
@@ -116,7 +118,7 @@ def _landscape_turn(shapes: list[BaseGeometry]) -> float:
     (as plans are drawn, and as screens and pages are)."""
     turn = axis_rotation(shapes)
     if shapes:
-        x0, y0, x1, y1 = shapely.union_all([_rotate(s, turn) for s in shapes]).bounds
+        x0, y0, x1, y1 = shapely.total_bounds([_rotate(s, turn) for s in shapes])
         if y1 - y0 > 1.05 * (x1 - x0):
             turn += np.pi / 2
     return turn
@@ -679,7 +681,7 @@ def floorplan_dxf(
         own = [o for o in openings if o.component == component]
         if not rooms:
             continue
-        x0, _, x1, _ = shapely.union_all([r.shape for r in rooms]).bounds
+        x0, _, x1, _ = shapely.total_bounds([r.shape for r in rooms])
         shift = np.array([offset_x - x0, 0.0])
         offset_x += (x1 - x0) + 2.0 + 2 * WALL_M
         drawn_shapes = [drawn_room_shape(r.shape) for r in rooms]
