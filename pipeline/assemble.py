@@ -26,8 +26,10 @@ expanded by its ``merges_per_state`` best merges), from single panos. A merge's 
 the pair clusters of hypotheses (those of one pano pair that agree, ``posegraph``'s
 tolerances); their order inside one step is the merge's gain in J plus a look-ahead,
 ``cycle_lookahead`` times the evidence of the best third pano whose two alignments compose to
-the candidate (cycle consistency before that pano is placed). ``Assembler.complete`` then
-joins groups where the floor leaves them one place. The search is deterministic (ties
+the candidate (cycle consistency before that pano is placed). The best arrangement the beam
+ever held is the search's result (a state that can merge no further is not dropped for
+one that still can). ``Assembler.complete`` then joins groups where the floor leaves them
+one place. The search is deterministic (ties
 break by candidate index) and bounded by work, not by the clock, so a floor gets the same
 arrangement on every machine: after ``beam_evaluations`` merge evaluations the remaining
 merges are taken greedily, and the completion pass stops after ``completion_evaluations``.
@@ -555,6 +557,7 @@ class Assembler:
             )
 
         beam = [Arrangement(np.arange(self.n), np.zeros((self.n, 3)))]
+        best = beam[0]
         greedy_after = None
         step = 0
         while True:
@@ -580,11 +583,22 @@ class Assembler:
                     seen.add(key)
                     unique.append(child)
             beam = unique[:width]
+            # every arrangement in the beam is a floor in its own right: the best one seen
+            # wins, not the best of those that could still merge (accepted alignments merged)
+            for state in beam:
+                if self._rank(state) > self._rank(best):
+                    best = state
             step += 1
             if progress is not None:
                 progress(min(step / max(self.n - 1, 1), 0.99))
-        best = max(beam, key=lambda s: (s.objective(self.settings), -len(s.merges)))
         return best, greedy_after
+
+    def _rank(self, state: Arrangement) -> tuple:
+        """Arrangements by objective (fewer merges first on a tie), any that leaves an
+        annotator's accepted alignment unmerged after all those that do not."""
+        apart = state.group_of[self.cluster_a] != state.group_of[self.cluster_b]
+        pending = bool(np.any(apart[self.candidates] & self.candidate_forced))
+        return (not pending, state.objective(self.settings), -len(state.merges))
 
     def complete(self, state: Arrangement, deadline: float) -> Arrangement:
         """Join to the largest group the groups that the evidence left apart but the floor

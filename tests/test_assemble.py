@@ -6,9 +6,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from pipeline import conventions as cv
-from pipeline.assemble import Assembler, AssembleSettings, assemble
+from pipeline.assemble import Assembler, AssembleSettings, assemble, evidence_weights
 from pipeline.data import WDO, RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
@@ -129,6 +130,32 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
     scores = np.array([0.95, 0.3, 0.25, 0.3])
     apart = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert apart.completed == 0 and len(apart.groups) == 2
+
+
+def test_the_search_returns_the_best_arrangement_it_held():
+    # Room r has three panos, joined to each other by confident alignments (0.95); a's
+    # alignment to r1 scores 0.8, those to r2 and r3 (one door, seen badly) 0.2 each.
+    # Merged whole, the floor counts the two doubts against the one confident view
+    # (objective 2.21 - 0.35); r apart from a scores 2.21. A beam that took a-r1 first can
+    # still merge on to the whole floor, one that holds r apart cannot merge further:
+    # the search must still return the better of the two.
+    pano_ids = ["a", "r1", "r2", "r3"]
+    truth = np.array(
+        [cv.pose(0, 0, 0), cv.pose(3.2, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
+    )
+    layouts = [_room(2.0, 1.5)]
+    for k in (1, 2, 3):  # r's room, 3 m x 3 m from 4.2 to 7.2 along x, in each pano's frame
+        polygon = np.array([[4.2, -1.5], [7.2, -1.5], [7.2, 1.5], [4.2, 1.5]]) - truth[k][:2]
+        layouts.append(RoomLayout("p", polygon, np.ones(4), [], 1.5, 2.6, "gt"))
+    edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
+    edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
+    hypotheses = _hypotheses(pano_ids, edges)
+    scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
+    result = assemble(pano_ids, hypotheses, scores, layouts, AssembleSettings(complete=False))
+    assert sorted(map(sorted, result.groups)) == [[0], [1, 2, 3]]
+    assert result.objective == pytest.approx(
+        3 * evidence_weights(np.array([0.95]), AssembleSettings())[0]
+    )
 
 
 def _random_floor(seed: int, n: int = 12):
