@@ -27,11 +27,12 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, MultiPolygon, Point, Polygon
+from shapely.geometry import LineString, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import polylabel
 
 from pipeline import conventions as cv
+from pipeline.geometry import polygonal, union
 from pipeline.posegraph import PoseGraphResult
 from pipeline.stitch import Floorplan, Room
 
@@ -110,7 +111,7 @@ def _rotate(geometry: BaseGeometry, angle: float) -> BaseGeometry:
     c, s = np.cos(angle), np.sin(angle)
     turned = shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
     # rounding can make a sliver of a valid outline cross itself, which unions refuse
-    return turned if turned.is_valid else _areal(shapely.make_valid(turned))
+    return turned if turned.is_valid else polygonal(shapely.make_valid(turned))
 
 
 def _landscape_turn(shapes: list[BaseGeometry]) -> float:
@@ -272,16 +273,9 @@ def _rings(geometry: BaseGeometry) -> list[list[np.ndarray]]:
     ]
 
 
-def _areal(geometry: BaseGeometry) -> BaseGeometry:
-    if isinstance(geometry, Polygon | MultiPolygon):
-        return geometry
-    parts = [g for g in getattr(geometry, "geoms", []) if isinstance(g, Polygon | MultiPolygon)]
-    return shapely.union_all(parts) if parts else Polygon()
-
-
 def drawn_room_shape(shape: BaseGeometry) -> BaseGeometry:
     """A room's outline as drawn: simplified by ``SIMPLIFY_M``, valid, areal."""
-    return _areal(shapely.make_valid(shape.simplify(SIMPLIFY_M)))
+    return polygonal(shapely.make_valid(shape.simplify(SIMPLIFY_M)))
 
 
 def _cut(opening: Opening) -> Polygon:
@@ -294,15 +288,15 @@ def _cut(opening: Opening) -> Polygon:
 def wall_band(shapes: list[BaseGeometry], openings: list[Opening]) -> BaseGeometry:
     """The walls as one region: every room grown by the wall thickness, gaps between
     neighbours closed, the rooms themselves and the door, window and opening cuts removed."""
-    rooms = shapely.union_all(shapes)
+    rooms = union(shapes)
     if rooms.is_empty:
         return Polygon()
     grown = rooms.buffer(WALL_M + GAP_CLOSE_M, join_style="mitre", mitre_limit=3.0)
     closed = grown.buffer(-GAP_CLOSE_M, join_style="mitre", mitre_limit=3.0)
     walls = closed.difference(rooms)
     if openings:
-        walls = walls.difference(shapely.union_all([_cut(o) for o in openings]))
-    return _areal(walls)
+        walls = walls.difference(union([_cut(o) for o in openings]))
+    return polygonal(walls)
 
 
 def _label_point(shape: BaseGeometry) -> np.ndarray:
@@ -430,7 +424,7 @@ def plan_sheet(
         shapes = {k: s for k, s in shapes.items() if not s.is_empty}
         own = [o for o in openings if o.component == component]
         walls = wall_band(list(shapes.values()), own)
-        extent = shapely.union_all([walls, *shapes.values()])
+        extent = union([walls, *shapes.values()])
         if extent.is_empty:
             continue
         area = sum(r.area_m2 for r in rooms)

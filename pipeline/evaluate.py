@@ -47,6 +47,7 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import conventions as cv
 from pipeline.data import GroundTruth, TourError
+from pipeline.geometry import polygonal, union
 from pipeline.tour import read_zind, zind_ground_truth
 from pipeline.verifiers.oracle import oracle_labels
 
@@ -228,10 +229,10 @@ def read_floorplan(path: Path) -> tuple[list[EstimatedPano], dict[int, BaseGeome
             )
         elif kind == "floor" and geometry is not None:
             try:
-                floors.setdefault(int(props["component"]), []).append(_polygonal(shape(geometry)))
+                floors.setdefault(int(props["component"]), []).append(polygonal(shape(geometry)))
             except (KeyError, TypeError, ValueError, AttributeError) as error:
                 raise EvaluationError(f"{path}: feature {index} (floor): {error}") from None
-    return list(panos.values()), {c: shapely.union_all(g) for c, g in floors.items()}
+    return list(panos.values()), {c: union(g) for c, g in floors.items()}
 
 
 def read_alignments(path: Path) -> Alignments:
@@ -274,13 +275,6 @@ def read_threshold(out_dir: Path) -> tuple[float, str]:
     if value is None:
         return DEFAULT_THRESHOLD, "default"
     return float(value), "report.json"
-
-
-def _polygonal(geometry: BaseGeometry) -> BaseGeometry:
-    """Only the area of a geometry, made valid (a self-touching ZInD polygon would break union)."""
-    geometry = shapely.make_valid(geometry)
-    parts = [g for g in getattr(geometry, "geoms", [geometry]) if g.geom_type.endswith("Polygon")]
-    return shapely.union_all(parts) if parts else Polygon()
 
 
 # ---------------------------------------------------------------- Sim(2) fitting
@@ -371,7 +365,7 @@ def raster_iou(a: BaseGeometry, b: BaseGeometry, resolution: float = IOU_RESOLUT
     """IoU of two areas on a common grid; a cell is covered when its centre is inside."""
     if a.is_empty and b.is_empty:
         return 0.0
-    minx, miny, maxx, maxy = shapely.union(a, b).bounds
+    minx, miny, maxx, maxy = shapely.total_bounds([a, b])
     # Grid lines on multiples of the resolution, so axis-aligned walls at round coordinates
     # fall between cell centres and raster areas equal the exact ones.
     x0, y0 = math.floor(minx / resolution) * resolution, math.floor(miny / resolution) * resolution
@@ -382,17 +376,17 @@ def raster_iou(a: BaseGeometry, b: BaseGeometry, resolution: float = IOU_RESOLUT
     gx, gy = np.meshgrid(xs, ys)
     in_a = shapely.contains_xy(a, gx, gy) if not a.is_empty else np.zeros(gx.shape, bool)
     in_b = shapely.contains_xy(b, gx, gy) if not b.is_empty else np.zeros(gx.shape, bool)
-    union = np.count_nonzero(in_a | in_b)
-    return float(np.count_nonzero(in_a & in_b) / union) if union else 0.0
+    either = np.count_nonzero(in_a | in_b)
+    return float(np.count_nonzero(in_a & in_b) / either) if either else 0.0
 
 
 def exact_iou(a: BaseGeometry, b: BaseGeometry) -> float:
-    union = shapely.union(a, b).area
-    return float(shapely.intersection(a, b).area / union) if union > 0 else 0.0
+    union_area = shapely.union(a, b).area
+    return float(shapely.intersection(a, b).area / union_area) if union_area > 0 else 0.0
 
 
 def ground_truth_floor(gt: GroundTruth, pano_ids: list[str]) -> BaseGeometry:
-    return shapely.union_all([_polygonal(Polygon(gt.complete_rooms[p])) for p in pano_ids])
+    return union([polygonal(Polygon(gt.complete_rooms[p])) for p in pano_ids])
 
 
 # ---------------------------------------------------------------- verifier metrics

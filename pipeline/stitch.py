@@ -18,11 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from pipeline import conventions as cv
 from pipeline.data import RoomLayout
+from pipeline.geometry import polygonal, union
 from pipeline.posegraph import PoseGraphResult, connected_components
 
 ROOM_IOU = 0.5
@@ -55,14 +56,6 @@ def placed_contour(layout: RoomLayout, wTi: np.ndarray) -> np.ndarray:
     return cv.transform_points(wTi, layout.polygon)
 
 
-def _polygonal(geometry: BaseGeometry) -> BaseGeometry:
-    """Keep only the areal parts (make_valid and unions may add lines or points)."""
-    if isinstance(geometry, Polygon | MultiPolygon):
-        return geometry
-    parts = [g for g in getattr(geometry, "geoms", []) if isinstance(g, Polygon | MultiPolygon)]
-    return shapely.union_all(parts) if parts else Polygon()
-
-
 def group_rooms(
     pano_ids: list[str], placed: dict[str, BaseGeometry], min_iou: float = ROOM_IOU
 ) -> list[list[str]]:
@@ -73,8 +66,8 @@ def group_rooms(
             shape_a, shape_b = placed[a], placed[b]
             if not shape_a.intersects(shape_b):
                 continue
-            union = shape_a.union(shape_b).area
-            if union > 0 and shape_a.intersection(shape_b).area / union >= min_iou:
+            union_area = shape_a.union(shape_b).area
+            if union_area > 0 and shape_a.intersection(shape_b).area / union_area >= min_iou:
                 pairs.append((a, b))
     return connected_components(pano_ids, pairs)
 
@@ -91,13 +84,13 @@ def stitch_floorplan(
         placed = {p: _valid(placed_contour(layouts[p], poses.wTi[p])) for p in members}
         component_rooms = []
         for group in group_rooms(members, placed):
-            shape = shapely.union_all([placed[p] for p in group])
-            room = Room(len(rooms), component, group, _polygonal(shape))
+            shape = union([placed[p] for p in group])
+            room = Room(len(rooms), component, group, polygonal(shape))
             rooms.append(room)
             component_rooms.append(room)
             for p in group:
                 room_of[p] = room.room
-        floors[component] = _polygonal(shapely.union_all([r.shape for r in component_rooms]))
+        floors[component] = polygonal(union([r.shape for r in component_rooms]))
         if progress is not None:
             progress((component + 1) / len(poses.components))
     return Floorplan(rooms, floors, room_of)
