@@ -146,3 +146,17 @@ def hypotheses_from_edges(
         np.zeros(n),
         np.full(n, wdo_range_m),
     )
+
+
+#: A stitched room's outline from a synthetic floor: valid, but three of its vertices lie a
+#: few 1e-15 m apart, and turned by SLIVER_TURN_RAD (as the drawing turns the floor onto the
+#: axes) its outline crosses itself; GEOS's union of the turned outline with an overlapping
+#: room raised "TopologyException: unable to assign free hole to a shell".
+SLIVER_OUTLINE = [
+    (19.445423613885005, -0.23054463182983764),
+    (19.445423613885012, -0.2305446318298436),
+    (19.44542361388501, -0.23054463182983653),
+    (24.1340547540017, -5.278614427866993),
+    (21.110670065695444, -6.131772564170802),
+]
+SLIVER_TURN_RAD = -0.3837576987895001

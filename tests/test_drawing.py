@@ -22,7 +22,7 @@ from pipeline.options import ReconstructOptions
 from pipeline.posegraph import PoseGraphResult
 from pipeline.run import reconstruct
 from pipeline.stitch import Floorplan, Room
-from tests.scenes import two_room_scene, write_tour
+from tests.scenes import SLIVER_OUTLINE, SLIVER_TURN_RAD, two_room_scene, write_tour
 
 LABELS = {"room_01": "living room", "room_02": "bedroom"}
 
@@ -85,19 +85,9 @@ def test_axis_align_keeps_areas_and_relative_poses() -> None:
 
 
 def test_a_turned_room_with_a_sliver_stays_valid() -> None:
-    # a stitched room's outline: valid, but three vertices a few 1e-15 m apart cross once
-    # turned by this angle, and a union of such shapes raised a GEOS TopologyException
-    sliver = Polygon(
-        [
-            (19.445423613885005, -0.23054463182983764),
-            (19.445423613885012, -0.2305446318298436),
-            (19.44542361388501, -0.23054463182983653),
-            (24.1340547540017, -5.278614427866993),
-            (21.110670065695444, -6.131772564170802),
-        ]
-    )
+    sliver = Polygon(SLIVER_OUTLINE)
     assert sliver.is_valid
-    turned = drawing._rotate(sliver, -0.3837576987895001)
+    turned = drawing._rotate(sliver, SLIVER_TURN_RAD)
     assert turned.is_valid
     assert turned.area == pytest.approx(sliver.area, rel=1e-9)
     drawing.wall_band([turned, drawing._rotate(Polygon([(0, 0), (4, 0), (4, 3)]), 0.1)], [])

@@ -8,23 +8,13 @@ import shapely
 from shapely.geometry import LineString, Point, Polygon
 
 from pipeline.geometry import polygonal, union
+from tests.scenes import SLIVER_OUTLINE, SLIVER_TURN_RAD
 
 
 def _turned_sliver() -> Polygon:
-    # a stitched room's outline, turned as the drawing turns it: three vertices a few
-    # 1e-15 m apart now cross, and GEOS's union of it with an overlapping room raised
-    # "TopologyException: unable to assign free hole to a shell"
-    sliver = Polygon(
-        [
-            (19.445423613885005, -0.23054463182983764),
-            (19.445423613885012, -0.2305446318298436),
-            (19.44542361388501, -0.23054463182983653),
-            (24.1340547540017, -5.278614427866993),
-            (21.110670065695444, -6.131772564170802),
-        ]
-    )
-    c, s = np.cos(-0.3837576987895001), np.sin(-0.3837576987895001)
-    return shapely.transform(sliver, lambda xy: xy @ np.array([[c, s], [-s, c]]))
+    """The sliver outline turned as the drawing turns it, without its repair."""
+    c, s = np.cos(SLIVER_TURN_RAD), np.sin(SLIVER_TURN_RAD)
+    return shapely.transform(Polygon(SLIVER_OUTLINE), lambda xy: xy @ np.array([[c, s], [-s, c]]))
 
 
 @pytest.mark.parametrize("geos_refuses", [False, True])
