@@ -229,7 +229,9 @@ def read_floorplan(path: Path) -> tuple[list[EstimatedPano], dict[int, BaseGeome
             )
         elif kind == "floor" and geometry is not None:
             try:
-                floors.setdefault(int(props["component"]), []).append(polygonal(shape(geometry)))
+                floors.setdefault(int(props["component"]), []).append(
+                    polygonal(shapely.make_valid(shape(geometry)))
+                )
             except (KeyError, TypeError, ValueError, AttributeError) as error:
                 raise EvaluationError(f"{path}: feature {index} (floor): {error}") from None
     return list(panos.values()), {c: union(g) for c, g in floors.items()}
@@ -386,7 +388,9 @@ def exact_iou(a: BaseGeometry, b: BaseGeometry) -> float:
 
 
 def ground_truth_floor(gt: GroundTruth, pano_ids: list[str]) -> BaseGeometry:
-    return union([polygonal(Polygon(gt.complete_rooms[p])) for p in pano_ids])
+    # made valid first: a self-touching ZInD polygon would break the union
+    rooms = [polygonal(shapely.make_valid(Polygon(gt.complete_rooms[p]))) for p in pano_ids]
+    return union(rooms)
 
 
 # ---------------------------------------------------------------- verifier metrics
