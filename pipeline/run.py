@@ -296,6 +296,8 @@ class Stage:
     weight: float
     #: runs again when an annotator's decisions change
     resolves: bool = False
+    #: its output is the run's report (``report.json``), which gets every stage's timings
+    reports: bool = False
 
 
 PIPELINE = (
@@ -310,7 +312,7 @@ PIPELINE = (
     Stage("stitch", _stitch, ("layout", "posegraph"), lambda f: len(f.rooms), 0.05,
           resolves=True),
     Stage("export", _export, ("layout", "hypotheses", "verify", "assemble", "posegraph", "stitch"),
-          lambda _: 4, 0.05, resolves=True),  # the four output files
+          lambda _: 4, 0.05, resolves=True, reports=True),  # the four output files
 )  # fmt: skip
 STAGE = {stage.name: stage for stage in PIPELINE}
 STAGES = tuple(STAGE)
@@ -351,7 +353,7 @@ def run_stage(
     result = StageResult(stage, seconds, declared.count(value))
     timings = workspace.load("timings") if workspace.done("timings") else {}
     timings[stage] = {"seconds": round(seconds, 4), "count": result.count}
-    if stage == "export":
+    if declared.reports:
         # The report written by the stage could not know the stage's own time yet.
         value["stages"] = timings
         atomic_write_json(workspace.out_dir / "report.json", value)
@@ -445,15 +447,17 @@ def reconstruct(
             "resume it with the same options, or run without --resume"
         )
     for stage in STAGES:
-        if stage == "assemble" and decisions is not None:
+        if stage == RESOLVED_STAGES[0] and decisions is not None:
+            # before the first stage the decisions change
             apply_decisions(
                 workspace, export.read_decisions(decisions, workspace.load("hypotheses"))
             )
         if resume and workspace.done(stage):
             continue
         run_stage(stage, tour_dir, workspace, options, progress, processes=processes)
-        if stage == "layout" and not resume:
-            # Only now, with the input validated, drop what an earlier run left.
+        if stage == STAGES[0] and not resume:
+            # Only now, with the input validated by the first stage, drop what an earlier
+            # run left.
             workspace.clear(keep=("layout", "timings"))
             workspace.save("options", options)
     return workspace.load("export")
