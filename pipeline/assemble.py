@@ -29,10 +29,10 @@ tolerances); their order inside one step is the merge's gain in J plus a look-ah
 the candidate (cycle consistency before that pano is placed). The best arrangement the beam
 ever held is the search's result (a state that can merge no further is not dropped for
 one that still can). ``Assembler.complete`` then joins groups where the floor leaves them
-one place. The search is deterministic (ties
-break by candidate index) and bounded by work, not by the clock, so a floor gets the same
-arrangement on every machine: after ``beam_evaluations`` merge evaluations the remaining
-merges are taken greedily, and the completion pass stops after ``completion_evaluations``.
+one place. The search is deterministic (ties break by candidate index) and bounded by
+work, not by the clock, so a floor gets the same arrangement on every machine: after
+``beam_evaluations`` merge evaluations the remaining merges are taken greedily, and the
+completion pass stops after ``completion_evaluations``.
 ``time_budget_s`` is only a safety bound for a machine too slow or a floor too big: where
 the beam reaches it first, the rest is greedy and the report says so. The chosen
 hypotheses (those agreeing with the final arrangement) are the pose graph's edges.
@@ -557,7 +557,7 @@ class Assembler:
             )
 
         beam = [Arrangement(np.arange(self.n), np.zeros((self.n, 3)))]
-        best = beam[0]
+        best, best_rank = beam[0], self._rank(beam[0])
         greedy_after = None
         step = 0
         while True:
@@ -586,8 +586,9 @@ class Assembler:
             # every arrangement in the beam is a floor in its own right: the best one seen
             # wins, not the best of those that could still merge (accepted alignments merged)
             for state in beam:
-                if self._rank(state) > self._rank(best):
-                    best = state
+                rank = self._rank(state)
+                if rank > best_rank:
+                    best, best_rank = state, rank
             step += 1
             if progress is not None:
                 progress(min(step / max(self.n - 1, 1), 0.99))

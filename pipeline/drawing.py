@@ -32,7 +32,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import polylabel
 
 from pipeline import conventions as cv
-from pipeline.geometry import polygonal, union
+from pipeline.geometry import polygonal, union, valid_polygonal
 from pipeline.posegraph import PoseGraphResult
 from pipeline.stitch import Floorplan, Room
 
@@ -111,7 +111,7 @@ def _rotate(geometry: BaseGeometry, angle: float) -> BaseGeometry:
     c, s = np.cos(angle), np.sin(angle)
     turned = shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
     # rounding can make a sliver of a valid outline cross itself, which unions refuse
-    return turned if turned.is_valid else polygonal(shapely.make_valid(turned))
+    return turned if turned.is_valid else valid_polygonal(turned)
 
 
 def _landscape_turn(shapes: list[BaseGeometry]) -> float:
@@ -275,7 +275,7 @@ def _rings(geometry: BaseGeometry) -> list[list[np.ndarray]]:
 
 def drawn_room_shape(shape: BaseGeometry) -> BaseGeometry:
     """A room's outline as drawn: simplified by ``SIMPLIFY_M``, valid, areal."""
-    return polygonal(shapely.make_valid(shape.simplify(SIMPLIFY_M)))
+    return valid_polygonal(shape.simplify(SIMPLIFY_M))
 
 
 def _cut(opening: Opening) -> Polygon:

@@ -47,7 +47,7 @@ from shapely.geometry.base import BaseGeometry
 
 from pipeline import conventions as cv
 from pipeline.data import GroundTruth, TourError
-from pipeline.geometry import polygonal, union
+from pipeline.geometry import union, valid_polygonal
 from pipeline.tour import read_zind, zind_ground_truth
 from pipeline.verifiers.oracle import oracle_labels
 
@@ -230,7 +230,7 @@ def read_floorplan(path: Path) -> tuple[list[EstimatedPano], dict[int, BaseGeome
         elif kind == "floor" and geometry is not None:
             try:
                 floors.setdefault(int(props["component"]), []).append(
-                    polygonal(shapely.make_valid(shape(geometry)))
+                    valid_polygonal(shape(geometry))
                 )
             except (KeyError, TypeError, ValueError, AttributeError) as error:
                 raise EvaluationError(f"{path}: feature {index} (floor): {error}") from None
@@ -389,7 +389,7 @@ def exact_iou(a: BaseGeometry, b: BaseGeometry) -> float:
 
 def ground_truth_floor(gt: GroundTruth, pano_ids: list[str]) -> BaseGeometry:
     # made valid first: a self-touching ZInD polygon would break the union
-    rooms = [polygonal(shapely.make_valid(Polygon(gt.complete_rooms[p]))) for p in pano_ids]
+    rooms = [valid_polygonal(Polygon(gt.complete_rooms[p])) for p in pano_ids]
     return union(rooms)
 
 

@@ -30,3 +30,9 @@ def polygonal(geometry: BaseGeometry) -> BaseGeometry:
         return geometry
     parts = [g for g in getattr(geometry, "geoms", []) if isinstance(g, Polygon | MultiPolygon)]
     return union(parts) if parts else Polygon()
+
+
+def valid_polygonal(geometry: BaseGeometry) -> BaseGeometry:
+    """The geometry made valid (a self-touching outline, a sliver that crosses itself),
+    then only its areal parts."""
+    return polygonal(shapely.make_valid(geometry))
