@@ -246,7 +246,7 @@ class Service:
             "PANOPLAN_WORKER_HEARTBEAT_S": "1",
             "PANOPLAN_WORKER_TIMEOUT_S": "5",
             "PANOPLAN_TOUCH_INTERVAL_S": "0.5",
-            "PANOPLAN_PROGRESS_INTERVAL_S": "0.2",
+            "PANOPLAN_PROGRESS_INTERVAL_S": "0.05",  # a chunk verifies in about 0.1-0.3 s
             "PANOPLAN_WEBHOOK_BACKOFF_S": "0.2",
             "PANOPLAN_WEBHOOK_ALLOW_PRIVATE": "1",  # the tests' receivers listen on loopback
             "PANOPLAN_VERIFY_MIN_CHUNK": "4",
