@@ -71,6 +71,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--corridors", action="store_true", help="hallways as narrow as real ones (1.1-1.45 m)"
     )
     parser.add_argument(
+        "--room-lighting",
+        action="store_true",
+        help="every room its own light (level, warm bulb to daylight), each pano exposed and"
+        " white-balanced for its own room",
+    )
+    parser.add_argument(
         "--layout-noise",
         type=float,
         nargs="?",
@@ -104,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         furnished=args.furnished,
         built_ins=args.built_ins,
         corridors=args.corridors,
+        room_lighting=args.room_lighting,
         layout_noise=args.layout_noise,
         preview=args.preview,
         labels=args.labels,

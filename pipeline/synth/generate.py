@@ -33,6 +33,8 @@ class SynthOptions:
     twin_share: float = 0.0  # chance that a cell is cut exactly in half (twin rooms)
     built_ins: bool = False  # kitchen counters, vanities, tubs; layouts follow their fronts
     corridors: bool = False  # hallways as narrow as real ones
+    #: every room its own light level and colour, each pano exposed and balanced for its room
+    room_lighting: bool = False
 
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
@@ -104,9 +106,11 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
     truths = writer.pano_truths(home)
     result = SynthResult(home, truths, out_dir)
 
-    style = render.make_style(home)
+    style = render.make_style(home, options.room_lighting)
     scene = build_scene(home, style.baseboard_m, style.leaf_colour)
-    render_options = render.RenderOptions(options.width, options.height, options.jpeg_quality)
+    render_options = render.RenderOptions(
+        options.width, options.height, options.jpeg_quality, auto_exposure=options.room_lighting
+    )
     images = []
     for k, truth in enumerate(truths):
         t0 = time.perf_counter()

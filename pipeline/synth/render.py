@@ -7,7 +7,10 @@ a whole-image array operation): at each layer a pixel hits the floor or ceiling
 of the region it is in, or the segment's blocked height interval, or passes on
 into the region beyond. Shading works on the hit points: floor materials, paint,
 trim, windows, lights, then per-pano exposure, white balance, vignetting, noise
-and JPEG.
+and JPEG. With room lighting each room has its own light level and colour (a warm bulb,
+daylight) and the camera exposes and balances for its own room, as a real one does: a
+room seen through a door then looks brighter or darker, warmer or cooler, than from
+inside.
 """
 
 from __future__ import annotations
@@ -53,9 +56,30 @@ class Style:
     ceiling_texture: float  # amplitude of a popcorn / orange-peel ceiling finish (0: smooth)
     sun_dir: np.ndarray | None  # (3,) direction sunlight travels, None on an overcast day
     sun_patches: list[tuple[int, np.ndarray]]  # (room, (4, 2) floor quad lit through a window)
+    #: (R, 3) each room's light, level and colour; None: one white light for all rooms
+    room_light: np.ndarray | None = None
 
 
-def make_style(home: Home) -> Style:
+#: room lighting: a warm bulb's and daylight's colour (linear RGB, green 1), and the spread
+#: of rooms' light levels (log-normal sigma)
+WARM_LIGHT = np.array([1.30, 1.0, 0.62])
+DAYLIGHT = np.array([0.92, 1.0, 1.12])
+ROOM_LEVEL_SIGMA = 0.5
+
+
+def room_lights(home: Home) -> np.ndarray:
+    """(R, 3) per room: a light level and a colour between a warm bulb and daylight."""
+    rng = np.random.default_rng([home.seed, 8])  # its own stream: the rest of a style stays
+    n = len(home.rooms)
+    level = np.exp(rng.normal(0.0, ROOM_LEVEL_SIGMA, n))
+    mix = rng.uniform(0.0, 1.0, n)[:, None]
+    colour = np.exp((1 - mix) * np.log(WARM_LIGHT) + mix * np.log(DAYLIGHT))
+    return level[:, None] * colour
+
+
+def make_style(home: Home, room_lighting: bool = False) -> Style:
+    """A home's materials and lights; ``room_lighting`` gives every room its own light
+    (``room_lights``), otherwise all rooms share one white light."""
     rng = np.random.default_rng([home.seed, 7])
     n = len(home.rooms)
     # mostly off-white paint, some rooms tinted, like real listings
@@ -183,6 +207,7 @@ def make_style(home: Home) -> Style:
         ceiling_texture=float(rng.choice([0.0, 0.05, 0.09])),
         sun_dir=sun_dir,
         sun_patches=patches,
+        room_light=room_lights(home) if room_lighting else None,
     )
 
 
@@ -224,6 +249,9 @@ class RenderOptions:
     height: int = 512
     jpeg_quality: int | None = None  # None: drawn per pano (82..95)
     photometric: bool = True  # exposure, white balance, vignetting, noise, blur, tripod
+    #: exposure and white balance set from the pano's own radiance, as a camera's automatic
+    #: ones are (with room lighting, each pano exposes for its own room)
+    auto_exposure: bool = False
 
 
 @dataclass
@@ -656,7 +684,12 @@ def shade(
         boost = light[m]
         boost[lit] += 1.4
         light[m] = boost
-    radiance = colour * light[..., None] + emissive[..., None]
+    light = (
+        light[..., None]
+        if style.room_light is None
+        else light[..., None] * style.room_light[room_of]
+    )
+    radiance = colour * light + emissive[..., None]
     return radiance, region
 
 
@@ -677,13 +710,28 @@ def _tripod(height: int, width: int, rng: np.random.Generator) -> np.ndarray:
     return 1.0 - 0.93 * mask
 
 
-def photograph(radiance: np.ndarray, rng: np.random.Generator, photometric: bool) -> np.ndarray:
-    """Linear radiance -> 8-bit sRGB BGR, with the camera's per-pano quirks."""
+#: automatic exposure and white balance: the median luminance the camera exposes to (that
+#: of a room under the shared white light), and how much of a cast each one corrects
+AUTO_EXPOSURE_REFERENCE = 0.48
+AUTO_EXPOSURE_STRENGTH = 0.8
+AUTO_BALANCE_STRENGTH = 0.6
+
+
+def photograph(
+    radiance: np.ndarray, rng: np.random.Generator, photometric: bool, auto: bool = False
+) -> np.ndarray:
+    """Linear radiance -> 8-bit sRGB BGR, with the camera's per-pano quirks; ``auto``: its
+    exposure and white balance follow the pano's own radiance (partly, as a camera's do)."""
     H, W, _ = radiance.shape
     img = radiance
     if photometric:
         exposure = float(np.exp(rng.normal(-0.50, 0.20)))
         balance = np.array([rng.normal(1.0, 0.03), 1.0, rng.normal(1.0, 0.035)])
+        if auto:
+            mean = radiance.reshape(-1, 3).mean(0)
+            luminance = float(np.median(radiance.reshape(-1, 3) @ [0.2126, 0.7152, 0.0722]))
+            exposure *= (AUTO_EXPOSURE_REFERENCE / max(luminance, 1e-3)) ** AUTO_EXPOSURE_STRENGTH
+            balance = balance * (mean.mean() / np.maximum(mean, 1e-3)) ** AUTO_BALANCE_STRENGTH
         u = (np.arange(W) + 0.5) / W
         v = (np.arange(H) + 0.5) / H
         # two-lens 360 camera: fall-off away from both lens axes (u = 0.25 and 0.75)
@@ -720,7 +768,7 @@ def render_pano(
     radiance, region = shade(
         home, scene, style, hits, spec.wTi, home.camera_height_m, options.height
     )
-    image = photograph(radiance, rng, options.photometric)
+    image = photograph(radiance, rng, options.photometric, options.auto_exposure)
     return Render(image, hits, region)
 
 

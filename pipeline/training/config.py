@@ -47,6 +47,8 @@ class VerifierData(_Strict):
     jitter_share: float | None = Field(None, ge=0, le=1)
     near_miss_share: tuple[float, float] | None = None
     workers: int = Field(1, ge=1)
+    #: every room its own light level and colour, each pano exposed for its own room
+    room_lighting: bool = False
 
 
 class GeometryInput(_Strict):

@@ -94,6 +94,7 @@ def synth_options(seed: int, data: dict):
         height=int(data["height"]),
         furnished=bool(rng.random() < float(data["furnished_fraction"])),
         layout_noise=float(rng.uniform(*data["layout_noise"])),
+        room_lighting=bool(data.get("room_lighting", False)),
     )
     # ``zind_like_train`` tours: every other setting of the recipe, floors as hard as real homes
     return zind_like(options) if seed in _seed_range(data, "zind_like_train") else options

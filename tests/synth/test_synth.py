@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -369,3 +370,56 @@ def test_corridors_are_as_narrow_as_real_hallways():
     ]
     assert len(widths) >= 15
     assert 1.1 <= np.median(widths) <= 1.45 < np.median(plain)
+
+
+def test_room_lighting_gives_rooms_their_own_light_and_leaves_the_rest_of_the_style():
+    home = generate_home(5, GenOptions(rooms=6))
+    shared, own = render.make_style(home), render.make_style(home, room_lighting=True)
+    assert shared.room_light is None
+    assert np.array_equal(shared.paint, own.paint) and np.array_equal(
+        shared.light_power, own.light_power
+    )
+    level = own.room_light.mean(axis=1)
+    assert own.room_light.shape == (len(home.rooms), 3) and level.max() / level.min() > 1.3
+    warmth = own.room_light[:, 0] / own.room_light[:, 2]  # red over blue
+    daylight, warm = render.DAYLIGHT, render.WARM_LIGHT
+    assert (warmth >= daylight[0] / daylight[2] - 1e-9).all()
+    assert (warmth <= warm[0] / warm[2] + 1e-9).all()
+    # white light of level 1 in every room is the shared light, to the bit
+    scene = build_scene(home, shared.baseboard_m, shared.leaf_colour)
+    spec = home.panos[0]
+    hits = render.trace(scene, spec.wTi, home.camera_height_m, spec.room, 256, 128)
+    white = dataclasses.replace(own, room_light=np.ones((len(home.rooms), 3)))
+    plain = render.shade(home, scene, shared, hits, spec.wTi, home.camera_height_m, 128)[0]
+    lit = render.shade(home, scene, white, hits, spec.wTi, home.camera_height_m, 128)[0]
+    assert np.array_equal(plain, lit)
+
+
+def test_automatic_exposure_and_balance_follow_the_pano_own_light():
+    def photo(radiance: np.ndarray, auto: bool) -> np.ndarray:
+        image = render.photograph(radiance, np.random.default_rng(0), True, auto)
+        return image[:200].reshape(-1, 3).mean(axis=0)[::-1]  # RGB, above the tripod
+
+    grey = np.full((256, 512, 3), 0.48)
+    dim, bright = 0.4 * grey, 2.5 * grey
+    # a fixed exposure shows a dim room dark and a bright one light; an automatic one shows
+    # both about as a room under the shared light
+    assert photo(bright, False).mean() - photo(dim, False).mean() > 100
+    assert abs(photo(bright, True).mean() - photo(dim, True).mean()) < 25
+    # a warm cast is partly balanced away, not wholly
+    warm = grey * render.WARM_LIGHT
+    fixed, balanced = photo(warm, False), photo(warm, True)
+    assert 1.0 < balanced[0] / balanced[2] < fixed[0] / fixed[2]
+
+
+def test_cli_room_lighting_changes_the_photos_and_nothing_else(tmp_path):
+    argv = ["synth", "--seed", "4", "--rooms", "3", "--size", "512x256"]
+    assert synth_main([*argv, "--out", str(tmp_path / "shared")]) == 0
+    assert synth_main([*argv, "--room-lighting", "--out", str(tmp_path / "own")]) == 0
+    shared, own = tmp_path / "shared", tmp_path / "own"
+    assert (shared / "zind_data.json").read_bytes() == (own / "zind_data.json").read_bytes()
+    photos = sorted(p.name for p in (shared / "panos").glob("*.jpg"))
+    assert photos and photos == sorted(p.name for p in (own / "panos").glob("*.jpg"))
+    assert all(
+        (shared / "panos" / n).read_bytes() != (own / "panos" / n).read_bytes() for n in photos
+    )
