@@ -3,8 +3,10 @@
 Takes finished ``reconstruct`` outputs of tours with ground truth and simulates an annotator
 who gives the true verdict (SALVe's tolerances, ``verifiers.oracle.hypothesis_labels``) on alignments
 in the order the service offers them (``GET /alignments?order=review``,
-``export.review_order``): first those the floor used, most doubtful first, then the rest,
-best first; ``--order impact`` puts first, for comparison, the floor's expected change (the
+``export.review_order``): first those the floor used, most doubtful first, then those that
+would join a group left apart at a place the floor allows (``join_rank``), then the rest,
+best first. For comparison, ``--order doubt`` leaves out the joins (the used ones, then the
+rest, best first) and ``--order impact`` puts first the floor's expected change (the
 chance the floor got an alignment wrong times the panos its decision would move). After
 every 10 decisions they go back through ``run.apply_decisions`` and the stages from the
 assembly on, as
@@ -38,7 +40,7 @@ import numpy as np  # noqa: E402
 from bench.posegraph_sweep import finished_runs  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
-from pipeline.export import alignment_id, review_order  # noqa: E402
+from pipeline.export import alignment_id, doubt_order, review_order  # noqa: E402
 from pipeline.run import RESOLVED_STAGES, Workspace, apply_decisions, run_stage  # noqa: E402
 from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
@@ -57,7 +59,7 @@ def impact_order(alignments: list[dict]) -> list[dict]:
     return sorted(review_order(alignments), key=key)
 
 
-ORDERS = {"review": review_order, "impact": impact_order}
+ORDERS = {"review": review_order, "doubt": doubt_order, "impact": impact_order}
 
 
 def to_review(

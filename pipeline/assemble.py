@@ -177,6 +177,10 @@ class AssemblyResult:
     greedy_after_s: float | None  # when the time bound cut the beam, None otherwise
     evaluations: int  # merges evaluated, beam and completion together
     notes: list[str] = field(default_factory=list)
+    #: per hypothesis joining a group left apart to the largest one at a place the floor
+    #: allows (no clash, no door into a wall): that place's rank among the group's places,
+    #: by evidence (0: the best); -1 for every other hypothesis
+    join_rank: np.ndarray | None = None
 
 
 #: two panos' rooms this much alike (IoU) are one room: their views must agree on it
@@ -637,16 +641,7 @@ class Assembler:
                     continue
                 c = self.clusters[k]
                 other = int(others[k])
-                # the other group's place in the main frame, to a wall thickness and 10 deg
-                if in_main_a[k]:
-                    moved = result[4][0]
-                else:  # the main group was moved: invert that move for the other's place
-                    main_first = state.poses[state.members(main)[0]]
-                    moved = cv.compose(
-                        cv.compose(main_first, cv.inverse(result[4][0])),
-                        state.poses[state.members(other)[0]],
-                    )
-                place = np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
+                place = self._place(state, main, other, bool(in_main_a[k]), result)
                 # per place: the most evident proposal, and how many hypotheses put it there
                 known = proposals.setdefault(other, {})
                 best = known.get(place)
@@ -666,6 +661,52 @@ class Assembler:
             state = self.merged(state, k, result)
             self.completed += 1
         return state
+
+    @staticmethod
+    def _place(state: Arrangement, main: int, other: int, main_first: bool, result: tuple) -> bytes:
+        """Where a merge puts group ``other`` in group ``main``'s frame, to a wall thickness
+        and 10 degrees (``main_first``: the merge's cluster starts in the main group)."""
+        if main_first:
+            moved = result[4][0]
+        else:  # the main group was moved: invert that move for the other's place
+            first = state.poses[state.members(main)[0]]
+            moved = cv.compose(
+                cv.compose(first, cv.inverse(result[4][0])),
+                state.poses[state.members(other)[0]],
+            )
+        return np.round(moved / [0.3, 0.3, np.deg2rad(10)]).tobytes()
+
+    def join_ranks(self, state: Arrangement) -> np.ndarray:
+        """Per hypothesis (``AssemblyResult.join_rank``): for every group apart from the
+        largest, the places the floor allows it (every cluster between them proposes one;
+        those that clash or open a door or window into a wall are out), ranked by their
+        evidence, best first; a hypothesis of a cluster proposing the place of rank r gets r.
+        An annotator who accepts the right one joins the group there: the verifier's
+        evidence for it may be low, the floor's consistency is what ranks it."""
+        ranks = np.full(len(self.weights), -1, dtype=int)
+        groups, sizes = np.unique(state.group_of, return_counts=True)
+        if len(groups) < 2:
+            return ranks
+        main = int(groups[np.argmax(sizes)])
+        in_main_a = state.group_of[self.cluster_a] == main
+        in_main_b = state.group_of[self.cluster_b] == main
+        others = np.where(in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a])
+        places: dict[int, dict[bytes, list]] = {}
+        for k in np.flatnonzero(in_main_a != in_main_b):  # bounded by the clusters, not the clock
+            result = self.merge_gain(state, int(k))
+            if result is None or result[2] > 0:
+                continue
+            other = int(others[k])
+            place = self._place(state, main, other, bool(in_main_a[k]), result)
+            entry = places.setdefault(other, {}).setdefault(place, [result[1], []])
+            entry[0] = max(entry[0], result[1])
+            entry[1].append(int(k))
+        for known in places.values():
+            ranked = sorted(known.values(), key=lambda e: (-e[0], min(e[1])))
+            for rank, (_, clusters) in enumerate(ranked):
+                for k in clusters:
+                    ranks[self.clusters[k].members] = rank
+        return ranks
 
     def merged(self, state: Arrangement, k: int, result: tuple) -> Arrangement:
         _, evidence, doors, B, moved = result
@@ -712,6 +753,7 @@ def assemble(
     state, greedy_after = assembler.search(time_budget_s, progress)
     if settings.complete:
         state = assembler.complete(state, start + max(time_budget_s, 0.0) * 1.5)
+    join_rank = assembler.join_ranks(state)
     groups = [state.members(g).tolist() for g in np.unique(state.group_of)]
     notes = []
     if greedy_after is not None:
@@ -733,4 +775,5 @@ def assemble(
         greedy_after_s=greedy_after,
         evaluations=assembler.evaluations,
         notes=notes,
+        join_rank=join_rank,
     )

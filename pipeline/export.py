@@ -256,12 +256,18 @@ def decision_impact(hypotheses: Hypotheses, poses: PoseGraphResult) -> np.ndarra
 
 
 def alignments_json(
-    hypotheses: Hypotheses, scored: ScoredHypotheses, poses: PoseGraphResult
+    hypotheses: Hypotheses,
+    scored: ScoredHypotheses,
+    poses: PoseGraphResult,
+    assembly: AssemblyResult | None = None,
 ) -> list[dict]:
     ids = hypotheses.pano_ids
     order = np.argsort(-scored.scores, kind="stable")
     decisions = poses.decisions if poses.decisions is not None else np.zeros(len(hypotheses))
     impact = decision_impact(hypotheses, poses)
+    join_rank = np.full(len(hypotheses), -1, dtype=int)
+    if assembly is not None and assembly.join_rank is not None:
+        join_rank = np.where(poses.accepted, -1, assembly.join_rank)
     return [
         {
             "id": alignment_id(k),
@@ -279,6 +285,7 @@ def alignments_json(
             "score": round(float(scored.scores[k]), 6),
             "accepted": bool(poses.accepted[k]),
             "impact": int(impact[k]),
+            "join_rank": int(join_rank[k]) if join_rank[k] >= 0 else None,
             "decision": DECISION_NAMES[int(decisions[k])],
         }
         for k in order
@@ -288,14 +295,24 @@ def alignments_json(
 def review_order(alignments: list[dict]) -> list[dict]:
     """Alignments in the order an annotator should review them: first those the floor
     used, most doubtful (lowest score) first, since a wrong one there misplaces rooms; then
-    the rest, best first, since a right one there can join what is missing. (Ranking by the
-    floor's expected change, doubt times ``impact``, did worse on the validation floors:
-    ``docs/experiments.md``.)"""
+    those that would join a group left apart at a place the floor allows, the best place of
+    every group first (``join_rank``), since the verifier's score of a right one there is
+    often low; then the rest, best first. (Ranking by the floor's expected change, doubt
+    times ``impact``, did worse on the validation floors: ``docs/experiments.md``.)"""
     used = [a for a in alignments if a.get("accepted")]
-    rest = [a for a in alignments if not a.get("accepted")]
-    return sorted(used, key=lambda a: a.get("score", 0.0)) + sorted(
-        rest, key=lambda a: -a.get("score", 0.0)
+    joins = [a for a in alignments if not a.get("accepted") and a.get("join_rank") is not None]
+    rest = [a for a in alignments if not a.get("accepted") and a.get("join_rank") is None]
+    return (
+        sorted(used, key=lambda a: a.get("score", 0.0))
+        + sorted(joins, key=lambda a: (a["join_rank"], -a.get("score", 0.0)))
+        + sorted(rest, key=lambda a: -a.get("score", 0.0))
     )
+
+
+def doubt_order(alignments: list[dict]) -> list[dict]:
+    """The review order without the joins: the used alignments, most doubtful first, then
+    the rest, best first (for comparison in ``bench/annotator_loop.py``)."""
+    return review_order([{**a, "join_rank": None} for a in alignments])
 
 
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
@@ -633,7 +650,9 @@ def write_outputs(
     atomic_write_json(out_dir / "floorplan.geojson", geojson)
     if options.georef is not None:
         atomic_write_json(out_dir / WGS84_FILE, wgs84_geojson(geojson, options.georef))
-    atomic_write_json(out_dir / "alignments.json", alignments_json(hypotheses, scored, poses))
+    atomic_write_json(
+        out_dir / "alignments.json", alignments_json(hypotheses, scored, poses, assembly)
+    )
     openings = drawing.openings_from(wdos, poses)
     sheet = drawing.plan_sheet(poses, floorplan, openings, names, options.area_units)
     atomic_write_bytes(out_dir / "floorplan.png", drawing.render_png(sheet))

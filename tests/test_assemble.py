@@ -11,6 +11,7 @@ import pytest
 from pipeline import conventions as cv
 from pipeline.assemble import Assembler, AssembleSettings, assemble, evidence_weights
 from pipeline.data import WDO, RoomLayout
+from pipeline.export import doubt_order, review_order
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
 from pipeline.quality import Verdict, assess
@@ -130,6 +131,37 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
     scores = np.array([0.95, 0.3, 0.25, 0.3])
     apart = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert apart.completed == 0 and len(apart.groups) == 2
+
+
+
+def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
+    # Rooms a, b, c in a row; c is left apart: its right alignment to b scores 0.2, a wrong
+    # one clear of every room 0.05, and the best scored (0.6) puts c inside b. The two
+    # places the floor allows are offered to an annotator, the more evident first, right
+    # after the alignments the floor used; the refuted one only after them.
+    pano_ids = ["a", "b", "c"]
+    truth = _row_of_rooms(3)
+    layouts = [_room(2.0, 1.5) for _ in pano_ids]
+    edges = [
+        (0, 1, cv.between(truth[0], truth[1])),
+        (1, 2, cv.between(truth[1], truth[2])),
+        (1, 2, cv.pose(0.0, 3.2, 0.0)),
+        (1, 2, cv.pose(0.8, 0.8, 0.0)),
+    ]
+    scores = np.array([0.95, 0.2, 0.05, 0.6])
+    result = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
+    assert len(result.groups) == 2
+    assert result.join_rank.tolist() == [-1, 0, 1, -1]
+    alignments = [
+        {"id": str(k), "score": float(scores[k]), "accepted": bool(result.selected[k]),
+         "join_rank": None if result.join_rank[k] < 0 else int(result.join_rank[k])}
+        for k in range(len(scores))
+    ]  # fmt: skip
+    assert [a["id"] for a in review_order(alignments)] == ["0", "1", "2", "3"]
+    assert [a["id"] for a in doubt_order(alignments)] == ["0", "3", "1", "2"]
+    # one group: nothing left to join
+    joined = assemble(pano_ids, _hypotheses(pano_ids, edges[:2]), np.array([0.95, 0.9]), layouts)
+    assert len(joined.groups) == 1 and (joined.join_rank == -1).all()
 
 
 def test_the_search_returns_the_best_arrangement_it_held():
