@@ -133,7 +133,6 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
     assert apart.completed == 0 and len(apart.groups) == 2
 
 
-
 def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
     # Rooms a, b, c in a row; c is left apart: its right alignment to b scores 0.2, a wrong
     # one clear of every room 0.05, and the best scored (0.6) puts c inside b. The two
