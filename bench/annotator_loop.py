@@ -3,10 +3,10 @@
 Takes finished ``reconstruct`` outputs of tours with ground truth and simulates an annotator
 who gives the true verdict (SALVe's tolerances, ``verifiers.oracle.hypothesis_labels``) on alignments
 in the order the service offers them (``GET /alignments?order=review``,
-``export.review_order``): first those the floor used, most doubtful first, then those that
-would join a group left apart at a place the floor allows (``join_rank``), then the rest,
-best first. For comparison, ``--order doubt`` leaves out the joins (the used ones, then the
-rest, best first) and ``--order impact`` puts first the floor's expected change (the
+``export.review_order``): taking turns, those the floor used, most doubtful first, and those
+that would join a group left apart at a place the floor allows (``join_rank``); then the
+rest, best first. For comparison, ``--order doubt`` leaves out the joins (the used ones,
+then the rest, best first) and ``--order impact`` puts first the floor's expected change (the
 chance the floor got an alignment wrong times the panos its decision would move). After
 every 10 decisions they go back through ``run.apply_decisions`` and the stages from the
 assembly on, as

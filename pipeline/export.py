@@ -293,18 +293,24 @@ def alignments_json(
 
 
 def review_order(alignments: list[dict]) -> list[dict]:
-    """Alignments in the order an annotator should review them: first those the floor
-    used, most doubtful (lowest score) first, since a wrong one there misplaces rooms; then
-    those that would join a group left apart at a place the floor allows, the best place of
-    every group first (``join_rank``), since the verifier's score of a right one there is
-    often low; then the rest, best first. (Ranking by the floor's expected change, doubt
-    times ``impact``, did worse on the validation floors: ``docs/experiments.md``.)"""
-    used = [a for a in alignments if a.get("accepted")]
-    joins = [a for a in alignments if not a.get("accepted") and a.get("join_rank") is not None]
+    """Alignments in the order an annotator should review them, two queues taking turns:
+    those the floor used, most doubtful (lowest score) first, since a wrong one there
+    misplaces rooms, and those that would join a group left apart at a place the floor
+    allows, the best place of every group first (``join_rank``), since the verifier's score
+    of a right one there is often low; then the rest, best first. (Ranking by the floor's
+    expected change, doubt times ``impact``, did worse on the validation floors, and so did
+    the joins after every used one: ``docs/experiments.md``.)"""
+    used = sorted((a for a in alignments if a.get("accepted")), key=lambda a: a.get("score", 0.0))
+    joins = sorted(
+        (a for a in alignments if not a.get("accepted") and a.get("join_rank") is not None),
+        key=lambda a: (a["join_rank"], -a.get("score", 0.0)),
+    )
     rest = [a for a in alignments if not a.get("accepted") and a.get("join_rank") is None]
+    turns = [a for pair in zip(used, joins, strict=False) for a in pair]
+    longer = used if len(used) > len(joins) else joins
     return (
-        sorted(used, key=lambda a: a.get("score", 0.0))
-        + sorted(joins, key=lambda a: (a["join_rank"], -a.get("score", 0.0)))
+        turns
+        + longer[min(len(used), len(joins)) :]
         + sorted(rest, key=lambda a: -a.get("score", 0.0))
     )
 

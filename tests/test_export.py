@@ -48,3 +48,6 @@ def test_impact_and_review_order():
     ]
     # used, most doubtful first; then the rest, best first
     assert [a["id"] for a in review_order(items)] == ["h1", "h2", "h0", "h6", "h3", "h5", "h4"]
+    # the joins a floor allows take turns with the used ones, best place first
+    items[3]["join_rank"], items[4]["join_rank"] = 1, 0
+    assert [a["id"] for a in review_order(items)] == ["h1", "h4", "h2", "h3", "h0", "h6", "h5"]

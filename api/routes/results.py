@@ -194,10 +194,10 @@ def list_alignments(
     order: Annotated[
         Literal["score", "review"],
         Query(
-            description="score: best first. review: what to review first (those the floor "
-            "used, most doubtful first; then those that would join a group left apart at a "
-            "place the floor allows, by `join_rank`; then the rest, best first); each item's "
-            "`impact` says how many panos its decision would move."
+            description="score: best first. review: what to review first (taking turns, "
+            "those the floor used, most doubtful first, and those that would join a group "
+            "left apart at a place the floor allows, by `join_rank`; then the rest, best "
+            "first); each item's `impact` says how many panos its decision would move."
         ),
     ] = "score",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
