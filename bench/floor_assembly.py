@@ -53,6 +53,7 @@ def evaluate_mode(
 ) -> dict:
     """The stages from ``assemble`` on, from ``base``'s cached earlier stages."""
     workspace = Workspace.branch(Workspace(base), out, "assemble")
+    workspace.save("options", options)  # as reconstruct does: bench/annotator_loop.py reads them
     seconds = {}
     for stage in STAGES[STAGES.index("assemble") :]:
         seconds[stage] = run_stage(
