@@ -70,6 +70,8 @@ INTERIOR_INSET_M = 0.1
 #: the search's work (merge evaluations) before greedy merges, and for the completion pass
 BEAM_EVALUATIONS = 1000
 COMPLETION_EVALUATIONS = 2000
+#: the work spent on the places offered to annotators, in clusters evaluated
+JOIN_EVALUATIONS = 2000
 #: the safety bound on the beam's seconds (the completion pass stops at 1.5 times it)
 TIME_BUDGET_S = 10.0
 
@@ -117,6 +119,8 @@ class AssembleSettings:
     #: only groups this small (a room's panos) are joined so; a wing shifted by one room
     #: of a repeating layout often finds one clash-free place too
     completion_max_panos: int = 3
+    #: the places offered to annotators (``join_rank``): clusters evaluated, most evident first
+    join_evaluations: int = JOIN_EVALUATIONS
     #: door probe: how far beyond a wall the other room must be, and how near its own door
     door_probe_m: float = DOOR_PROBE_M
     door_match_m: float = DOOR_MATCH_M
@@ -692,7 +696,11 @@ class Assembler:
         in_main_b = state.group_of[self.cluster_b] == main
         others = np.where(in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a])
         places: dict[int, dict[bytes, list]] = {}
-        for k in np.flatnonzero(in_main_a != in_main_b):  # bounded by the clusters, not the clock
+        between = np.flatnonzero(in_main_a != in_main_b)
+        evidence = np.array([self.clusters[k].evidence for k in between])
+        # the most evident first, a fixed amount of work: the same places on every machine
+        between = between[np.lexsort((between, -evidence))][: self.settings.join_evaluations]
+        for k in between:
             result = self.merge_gain(state, int(k))
             if result is None or result[2] > 0:
                 continue
