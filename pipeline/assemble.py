@@ -179,7 +179,7 @@ class AssemblyResult:
     completed: int  # groups joined at the one place the floor left them
     seconds: float
     greedy_after_s: float | None  # when the time bound cut the beam, None otherwise
-    evaluations: int  # merges evaluated, beam and completion together
+    evaluations: int  # merges evaluated: beam, completion and the places offered to annotators
     notes: list[str] = field(default_factory=list)
     #: per hypothesis joining a group left apart to the largest one at a place the floor
     #: allows (no clash, no door into a wall): that place's rank among the group's places,
