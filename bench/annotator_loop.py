@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from bench.posegraph_sweep import finished_runs  # noqa: E402
 from pipeline import posegraph  # noqa: E402
 from pipeline.evaluate import evaluate_outputs  # noqa: E402
-from pipeline.export import alignment_id, doubt_order, review_order  # noqa: E402
+from pipeline.export import alignment_id, review_order  # noqa: E402
 from pipeline.run import RESOLVED_STAGES, Workspace, apply_decisions, run_stage  # noqa: E402
 from pipeline.verifiers.oracle import hypothesis_labels  # noqa: E402
 
@@ -57,6 +57,12 @@ def impact_order(alignments: list[dict]) -> list[dict]:
         return -doubt * a.get("impact", 0)
 
     return sorted(review_order(alignments), key=key)
+
+
+def doubt_order(alignments: list[dict]) -> list[dict]:
+    """The review order without the joins, to compare with: the used alignments, most
+    doubtful first, then the rest, best first."""
+    return review_order([{**a, "join_rank": None} for a in alignments])
 
 
 ORDERS = {"review": review_order, "doubt": doubt_order, "impact": impact_order}

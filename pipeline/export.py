@@ -315,12 +315,6 @@ def review_order(alignments: list[dict]) -> list[dict]:
     )
 
 
-def doubt_order(alignments: list[dict]) -> list[dict]:
-    """The review order without the joins: the used alignments, most doubtful first, then
-    the rest, best first (for comparison in ``bench/annotator_loop.py``)."""
-    return review_order([{**a, "join_rank": None} for a in alignments])
-
-
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
     """The annotators' decisions recorded in an ``alignments.json`` of this run's hypotheses,
     as ``ACCEPT`` / ``REJECT`` / 0 per hypothesis. Each item is checked against the hypothesis

@@ -11,7 +11,7 @@ import pytest
 from pipeline import conventions as cv
 from pipeline.assemble import Assembler, AssembleSettings, assemble, evidence_weights
 from pipeline.data import WDO, RoomLayout
-from pipeline.export import doubt_order, review_order
+from pipeline.export import review_order
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import ACCEPT, PoseGraphResult, estimate_poses
 from pipeline.quality import Verdict, assess
@@ -157,7 +157,6 @@ def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
         for k in range(len(scores))
     ]  # fmt: skip
     assert [a["id"] for a in review_order(alignments)] == ["0", "1", "2", "3"]
-    assert [a["id"] for a in doubt_order(alignments)] == ["0", "3", "1", "2"]
     # one group: nothing left to join
     joined = assemble(pano_ids, _hypotheses(pano_ids, edges[:2]), np.array([0.95, 0.9]), layouts)
     assert len(joined.groups) == 1 and (joined.join_rank == -1).all()
