@@ -307,12 +307,8 @@ def review_order(alignments: list[dict]) -> list[dict]:
     )
     rest = [a for a in alignments if not a.get("accepted") and a.get("join_rank") is None]
     turns = [a for pair in zip(used, joins, strict=False) for a in pair]
-    longer = used if len(used) > len(joins) else joins
-    return (
-        turns
-        + longer[min(len(used), len(joins)) :]
-        + sorted(rest, key=lambda a: -a.get("score", 0.0))
-    )
+    left = used[len(joins) :] + joins[len(used) :]  # what the shorter queue leaves
+    return turns + left + sorted(rest, key=lambda a: -a.get("score", 0.0))
 
 
 def read_decisions(path: Path, hypotheses: Hypotheses) -> np.ndarray:
