@@ -764,6 +764,14 @@ def assemble(
     join_rank = assembler.join_ranks(state)
     groups = [state.members(g).tolist() for g in np.unique(state.group_of)]
     notes = []
+    if len(groups) > 1:
+        apart = len(state.group_of) - max(len(g) for g in groups)
+        notes.append(
+            f"assembly: {apart} of {n} panos are left apart from the largest group, in "
+            f"{len(groups) - 1} group(s); {int((join_rank >= 0).sum())} alignment(s) would "
+            "join them where the floor allows (join_rank in alignments.json; order=review "
+            "offers them early)"
+        )
     if greedy_after is not None:
         notes.append(
             f"assembly: the beam search reached its time bound ({time_budget_s:.1f} s) after "

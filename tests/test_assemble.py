@@ -151,6 +151,7 @@ def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
     result = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert len(result.groups) == 2
     assert result.join_rank.tolist() == [-1, 0, 1, -1]
+    assert any("1 of 3 panos are left apart" in n and "2 alignment(s)" in n for n in result.notes)
     alignments = [
         {"id": str(k), "score": float(scores[k]), "accepted": bool(result.selected[k]),
          "join_rank": None if result.join_rank[k] < 0 else int(result.join_rank[k])}
