@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from floor_assembly import TEST_FIRST_SEED, VAL_FIRST_SEED  # noqa: E402
 
 
-def wrong_merges(assembler: Assembler, state: Arrangement, right: np.ndarray) -> int:
+def wrong_merges(state: Arrangement, right: np.ndarray) -> int:
     return int(sum(not right[k] for k in state.merges))
 
 
@@ -101,7 +101,7 @@ def floor_gap(base: Path, settings: AssembleSettings) -> dict:
         "right_hypotheses": int(labels.sum()),
         "found": round(completed.objective(settings), 3),
         "found_beam": round(beam.objective(settings), 3),
-        "found_wrong_merges": wrong_merges(found, completed, right),
+        "found_wrong_merges": wrong_merges(completed, right),
         "found_merges": len(completed.merges),
         "found_placed": round(placed_share(completed), 3),
         "right_only": round(right_only.objective(settings), 3),

@@ -626,18 +626,11 @@ class Assembler:
             return self.evaluations >= budget or time.perf_counter() > deadline
 
         while not spent():
-            groups, sizes = np.unique(state.group_of, return_counts=True)
-            main = int(groups[np.argmax(sizes)])
-            in_main_a = state.group_of[self.cluster_a] == main
-            in_main_b = state.group_of[self.cluster_b] == main
-            others = np.where(
-                in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a]
-            )
-            size_of = np.zeros(self.n, dtype=int)
-            size_of[groups] = sizes
+            main, between, in_main_a, others = self._to_main(state)
+            size_of = np.bincount(state.group_of, minlength=self.n)  # a group's id is a member's
             small = size_of[others] <= self.settings.completion_max_panos
             proposals: dict[int, dict[bytes, tuple]] = {}
-            for k in np.flatnonzero((in_main_a != in_main_b) & small):
+            for k in np.flatnonzero(between & small):
                 if spent():
                     return state
                 result = self.merge_gain(state, int(k))
@@ -666,6 +659,16 @@ class Assembler:
             self.completed += 1
         return state
 
+    def _to_main(self, state: Arrangement) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """The largest group, and per cluster: whether it joins that group to another,
+        whether it starts in it, and the group at its other end."""
+        groups, sizes = np.unique(state.group_of, return_counts=True)
+        main = int(groups[np.argmax(sizes)])
+        in_main_a = state.group_of[self.cluster_a] == main
+        in_main_b = state.group_of[self.cluster_b] == main
+        others = np.where(in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a])
+        return main, in_main_a != in_main_b, in_main_a, others
+
     @staticmethod
     def _place(state: Arrangement, main: int, other: int, main_first: bool, result: tuple) -> bytes:
         """Where a merge puts group ``other`` in group ``main``'s frame, to a wall thickness
@@ -688,15 +691,9 @@ class Assembler:
         An annotator who accepts the right one joins the group there: the verifier's
         evidence for it may be low, the floor's consistency is what ranks it."""
         ranks = np.full(len(self.weights), -1, dtype=int)
-        groups, sizes = np.unique(state.group_of, return_counts=True)
-        if len(groups) < 2:
-            return ranks
-        main = int(groups[np.argmax(sizes)])
-        in_main_a = state.group_of[self.cluster_a] == main
-        in_main_b = state.group_of[self.cluster_b] == main
-        others = np.where(in_main_a, state.group_of[self.cluster_b], state.group_of[self.cluster_a])
+        main, between, in_main_a, others = self._to_main(state)
         places: dict[int, dict[bytes, list]] = {}
-        between = np.flatnonzero(in_main_a != in_main_b)
+        between = np.flatnonzero(between)
         evidence = np.array([self.clusters[k].evidence for k in between])
         # the most evident first, a fixed amount of work: the same places on every machine
         between = between[np.lexsort((between, -evidence))][: self.settings.join_evaluations]

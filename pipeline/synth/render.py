@@ -728,8 +728,9 @@ def photograph(
         exposure = float(np.exp(rng.normal(-0.50, 0.20)))
         balance = np.array([rng.normal(1.0, 0.03), 1.0, rng.normal(1.0, 0.035)])
         if auto:
-            mean = radiance.reshape(-1, 3).mean(0)
-            luminance = float(np.median(radiance.reshape(-1, 3) @ [0.2126, 0.7152, 0.0722]))
+            pixels = radiance.reshape(-1, 3)
+            mean = pixels.mean(0)
+            luminance = float(np.median(pixels @ [0.2126, 0.7152, 0.0722]))
             exposure *= (AUTO_EXPOSURE_REFERENCE / max(luminance, 1e-3)) ** AUTO_EXPOSURE_STRENGTH
             balance = balance * (mean.mean() / np.maximum(mean, 1e-3)) ** AUTO_BALANCE_STRENGTH
         u = (np.arange(W) + 0.5) / W
