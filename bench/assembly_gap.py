@@ -49,11 +49,15 @@ def placed_share(state: Arrangement) -> float:
     return float(np.bincount(state.group_of).max() / len(state.group_of))
 
 
-def truth_objective(assembler: Assembler, wTi: np.ndarray, settings: AssembleSettings) -> dict:
+def truth_objective(assembler: Assembler, wTi: np.ndarray) -> dict:
     """The objective's terms with every pano at its true pose, and the constraints broken."""
-    n = len(wTi)
+    n, settings = len(wTi), assembler.settings
     p, q = np.nonzero(np.triu(assembler.has_pair, 1))
-    evidence = assembler.evidence.of(p, q, cv.between(wTi[p], wTi[q]), settings)
+    if settings.evidence_per_place:
+        rows = assembler.evidence.agreeing(p, q, cv.between(wTi[p], wTi[q]), settings)
+        evidence = assembler.evidence.by_place(rows, wTi, settings.place_m)
+    else:
+        evidence = assembler.evidence.of(p, q, cv.between(wTi[p], wTi[q]), settings)
     doors = clashes = 0
     for a in range(n):
         for b in range(a + 1, n):
@@ -82,6 +86,7 @@ def floor_gap(base: Path, settings: AssembleSettings) -> dict:
     wTi = np.array([tour.ground_truth.wTi[pid] for pid in tour.pano_ids])
 
     found = Assembler(len(layouts), hypotheses, scores, layouts, settings)
+    settings = found.settings  # as the tour's layouts have them
     # a cluster is right where its seed pose is (each cluster's members agree with it)
     a, b = found.cluster_a, found.cluster_b
     seed_pose = np.array([c.aTb for c in found.clusters])
@@ -107,7 +112,7 @@ def floor_gap(base: Path, settings: AssembleSettings) -> dict:
         "right_only": round(right_only.objective(settings), 3),
         "right_only_merges": len(right_only.merges),
         "right_only_placed": round(placed_share(right_only), 3),
-        "truth": {k: round(v, 3) for k, v in truth_objective(found, wTi, settings).items()},
+        "truth": {k: round(v, 3) for k, v in truth_objective(found, wTi).items()},
     }
 
 

@@ -16,7 +16,9 @@ in its group's frame); its objective is
 
 ``w(s)`` is the log-odds of s over those of ``evidence_offset``, divided by 4 and clipped
 to [-1, 1] (``evidence_weights``): an agreeing hypothesis the verifier doubts counts
-against X. So an arrangement is scored by all its pairs at once: a cycle of alignments
+against X. Where every layout is annotated (``AssembleSettings.annotated``), a merge's
+agreeing hypotheses count once per place (those whose W/D/O meet within ``place_m`` in the
+merged floor: one door seen from several panos), by the largest weight. So an arrangement is scored by all its pairs at once: a cycle of alignments
 that agree adds every one of its edges' evidence, a wrong alignment that puts a room where
 another pano's room already stands is refused, and a wrong one that agrees with nothing
 adds only its own weight.
@@ -45,7 +47,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
@@ -92,6 +94,10 @@ def wdo_probes(
     return centre, centre + probe_m * outward, passage
 
 
+#: ``AssembleSettings.annotated``: chosen on the validation floors with GT layouts
+ANNOTATED = {"evidence_per_place": True, "evidence_offset": 0.7}
+
+
 @dataclass(frozen=True)
 class AssembleSettings:
     """The search and objective settings, chosen on synthetic validation floors
@@ -104,6 +110,17 @@ class AssembleSettings:
     agree_rotation_rad: float = float(np.deg2rad(8.0))
     agree_translation_m: float = 0.5
     door_penalty: float = 0.5
+    #: a merge's agreeing hypotheses whose W/D/O lie within ``place_m`` of each other in
+    #: the merged floor are one place (one door seen from several panos) and count once,
+    #: by the largest weight; False: every hypothesis counts
+    evidence_per_place: bool = False
+    place_m: float = 0.4
+    #: whether the W/D/O of two views of one room (IoU >= ONE_ROOM_IOU) that open into
+    #: the other's wall count as door conflicts
+    one_room_door_conflicts: bool = True
+    #: door conflicts counted once per place (within ``place_m`` in the merged floor), as a
+    #: door seen from several panos is one door; False: once per pano pair
+    doors_per_place: bool = False
     cycle_lookahead: float = 0.5
     beam_width: int = 4
     merges_per_state: int = 3
@@ -124,6 +141,20 @@ class AssembleSettings:
     #: door probe: how far beyond a wall the other room must be, and how near its own door
     door_probe_m: float = DOOR_PROBE_M
     door_match_m: float = DOOR_MATCH_M
+    #: fields that differ where every layout is annotated (ground truth) rather than
+    #: predicted (see ``for_layouts``)
+    annotated: dict = field(default_factory=lambda: dict(ANNOTATED))
+
+    def for_layouts(self, layouts: list[RoomLayout]) -> AssembleSettings:
+        """The settings for a tour's layouts: with ``annotated`` applied where all are
+        annotated. An annotated door is where the door is, so the hypotheses of several
+        pano pairs through it are one piece of evidence, counted once. Predicted W/D/O are
+        missed and misplaced often, and the doors they open into walls (counted per pano
+        pair) would then outweigh a right join (on the benchmark tour with oracle labels,
+        HorizonNet's layouts lose half the floor so): there every hypothesis counts."""
+        if layouts and all(layout.source == "gt" for layout in layouts):
+            return replace(self, **self.annotated, annotated={})
+        return self
 
 
 @dataclass
@@ -211,7 +242,12 @@ class _Doors:
 
     def conflicts(self, p: int, q: int, pTq: np.ndarray, match_m: float) -> int:
         """W/D/O of either that open into the other's room without a passage there."""
-        count = 0
+        return len(self.conflicts_at(p, q, pTq, match_m))
+
+    def conflicts_at(self, p: int, q: int, pTq: np.ndarray, match_m: float) -> np.ndarray:
+        """(k, 2): the centres, in p's frame, of the W/D/O of either that open into the
+        other's room without a passage there."""
+        found = [np.zeros((0, 2))]
         # each pano's W/D/O into the other's frame: qTp for p's, pTq for q's
         for this, other, to_other in ((p, q, cv.inverse(pTq)), (q, p, pTq)):
             if not len(self.probe[this]):
@@ -228,8 +264,9 @@ class _Doors:
             else:
                 near = np.zeros(len(centre), dtype=bool)
             # a window into another room, or a door into its wall
-            count += int(np.sum(~kinds | ~near))
-        return count
+            bad = ~kinds | ~near
+            found.append(centre[bad] if other == p else self.centre[this][inside][bad])
+        return np.concatenate(found)
 
 
 def evidence_weights(scores: np.ndarray, settings: AssembleSettings) -> np.ndarray:
@@ -286,7 +323,12 @@ class _Evidence:
     """E_pq for relative poses, vectorised over the hypotheses of many pairs at once."""
 
     def __init__(
-        self, hypotheses: Hypotheses, weights: np.ndarray, usable: np.ndarray, n: int
+        self,
+        hypotheses: Hypotheses,
+        weights: np.ndarray,
+        usable: np.ndarray,
+        n: int,
+        wdo_centres: list[np.ndarray],
     ) -> None:
         self.n = n
         index = np.flatnonzero(usable)
@@ -295,6 +337,11 @@ class _Evidence:
         self.index, self.keys = index[order], keys[order]
         self.poses = hypotheses.aTb[self.index]
         self.weights = weights[self.index]
+        self.pano_a = hypotheses.pano_a[self.index]
+        self.pano_b = hypotheses.pano_b[self.index]
+        # each hypothesis's matched W/D/O centres, in its own pano's frame
+        self.centre_a = _centres_of(wdo_centres, self.pano_a, hypotheses.wdo_a[self.index])
+        self.centre_b = _centres_of(wdo_centres, self.pano_b, hypotheses.wdo_b[self.index])
 
     def pairs(self) -> set[tuple[int, int]]:
         return {(int(k // self.n), int(k % self.n)) for k in np.unique(self.keys)}
@@ -329,10 +376,53 @@ class _Evidence:
         """Total weight of the agreeing hypotheses."""
         return float(self.weights[self.agreeing(p, q, pTq, settings)].sum())
 
+    def by_place(self, rows: np.ndarray, poses: np.ndarray, place_m: float) -> float:
+        """The weight of hypotheses ``rows`` counted once per place: their matched W/D/O's
+        midpoint in the frame of ``poses`` (every pano's, (n, 3)), the heaviest of those
+        within ``place_m`` of each other."""
+        if not len(rows):
+            return 0.0
+        points = 0.5 * (
+            _transform_rows(poses[self.pano_a[rows]], self.centre_a[rows])
+            + _transform_rows(poses[self.pano_b[rows]], self.centre_b[rows])
+        )
+        order = np.argsort(-self.weights[rows], kind="stable")  # heaviest first
+        weights = self.weights[rows][order]
+        return float(weights[_starts_place(points[order], place_m)].sum())
+
     def per_pair(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
         """Total weight of the agreeing hypotheses of each pair (p[i], q[i])."""
         rows, pair = self._agreeing(p, q, pTq, settings)
         return np.bincount(pair, weights=self.weights[rows], minlength=len(np.atleast_1d(p)))
+
+
+def _centres_of(centres: list[np.ndarray], panos: np.ndarray, wdos: np.ndarray) -> np.ndarray:
+    """(m, 2): the centre of W/D/O ``wdos[i]`` of pano ``panos[i]`` (NaN where the layout
+    has no such W/D/O: a place of its own)."""
+    counts = np.array([len(c) for c in centres], dtype=int)
+    offsets = np.cumsum(np.r_[0, counts])[:-1]
+    flat = np.concatenate([np.full((1, 2), np.nan), *[c.reshape(-1, 2) for c in centres]])
+    valid = (wdos >= 0) & (wdos < counts[panos])
+    return flat[np.where(valid, 1 + offsets[panos] + wdos, 0)]
+
+
+def _starts_place(points: np.ndarray, place_m: float) -> np.ndarray:
+    """(k,) bool: which of ``points`` (k, 2), taken in order, start a place; a point
+    within ``place_m`` of an earlier one that started a place is of that place."""
+    near = np.linalg.norm(points[:, None] - points[None], axis=2) < place_m
+    starts, taken = np.zeros(len(points), dtype=bool), np.zeros(len(points), dtype=bool)
+    for k in range(len(points)):
+        if not taken[k]:
+            starts[k] = True
+            taken |= near[k]
+    return starts
+
+
+def _transform_rows(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(m, 2): point i by pose i."""
+    cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    x, y = points[:, 0], points[:, 1]
+    return np.column_stack([cos * x - sin * y + poses[:, 0], sin * x + cos * y + poses[:, 1]])
 
 
 def _cycle_lookahead(clusters: list[Cluster], n: int, settings: AssembleSettings) -> np.ndarray:
@@ -400,12 +490,14 @@ class Assembler:
         decisions: np.ndarray | None = None,
     ) -> None:
         self.n = n
+        settings = settings.for_layouts(layouts)
         self.settings = settings
         decisions = np.zeros(len(scores), np.int8) if decisions is None else decisions
         self.forced = decisions == ACCEPT
         usable = decisions != REJECT
         self.weights = evidence_weights(np.where(self.forced, 1.0, scores), settings)
-        self.evidence = _Evidence(hypotheses, self.weights, usable, n)
+        self.doors = _Doors(layouts, settings.door_probe_m)
+        self.evidence = _Evidence(hypotheses, self.weights, usable, n, self.doors.centre)
         self.clusters = pair_clusters(hypotheses, self.weights, self.forced, usable)
         self.cluster_a = np.array([c.a for c in self.clusters], dtype=int)
         self.cluster_b = np.array([c.b for c in self.clusters], dtype=int)
@@ -424,7 +516,6 @@ class Assembler:
         self.candidates = self.candidates[order]
         self.candidate_forced = self.candidate_forced[order]
         self.shapes = RoomShapes.of(layouts)
-        self.doors = _Doors(layouts, settings.door_probe_m)
         self.has_pair = np.zeros((n, n), dtype=bool)
         for p, q in self.evidence.pairs():
             self.has_pair[p, q] = self.has_pair[q, p] = True
@@ -432,7 +523,7 @@ class Assembler:
         self.evaluations = 0  # merges evaluated (memoised repeats not counted)
         self.completed = 0  # groups joined because the floor left them one place
         self._clash_cache: dict[tuple, bool] = {}
-        self._contact_cache: dict[tuple, tuple[int, bool]] = {}
+        self._contact_cache: dict[tuple, tuple[np.ndarray, bool]] = {}
         self._merge_cache: dict[tuple, tuple | None] = {}
 
     def _clash(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> bool:
@@ -444,13 +535,14 @@ class Assembler:
             cached = self._clash_cache[key] = self.shapes.clash(p, q, pTq)
         return cached
 
-    def _contact(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> tuple[int, bool]:
+    def _contact(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> tuple[np.ndarray, bool]:
         """(door conflicts, one room) of q at ``pTq`` in p's frame, which do not clash
-        (memoised like ``_clash``). One room: their rooms overlap with IoU >= ONE_ROOM_IOU."""
+        (memoised like ``_clash``): the conflicting W/D/O's centres in p's frame, and
+        whether their rooms overlap with IoU >= ONE_ROOM_IOU."""
         key = (p, q, rounded)
         cached = self._contact_cache.get(key)
         if cached is None:
-            doors = self.doors.conflicts(p, q, pTq, self.settings.door_match_m)
+            doors = self.doors.conflicts_at(p, q, pTq, self.settings.door_match_m)
             room_p, room_q = self.doors.room[p], self.doors.room[q]
             placed_q = shapely.transform(room_q, lambda xy: cv.transform_points(pTq, xy))
             inter = room_p.intersection(placed_q).area
@@ -489,22 +581,35 @@ class Assembler:
             for i, j, p, q, r in sorted(close, key=lambda c: distance[c[0], c[1]]):
                 if self._clash(p, q, relative[i, j], r):  # nearest clash first
                     return None
-        doors = 0
+        conflicts = [np.zeros((0, 2))]  # the conflicting W/D/O, in A's frame
         stacked = []  # pairs whose rooms would be one room: their views must agree on it
         for i, j, p, q, r in close:
             if cluster.forced and self._clash(p, q, relative[i, j], r):
                 continue  # an accepted merge keeps its clashes; they have no contact terms
-            d, one_room = self._contact(p, q, relative[i, j], r)
-            doors += d
+            at, one_room = self._contact(p, q, relative[i, j], r)
             if one_room:
                 stacked.append((i, j))
+            if len(at) and (self.settings.one_room_door_conflicts or not one_room):
+                conflicts.append(cv.transform_points(state.poses[p], at))
+        conflicts = np.concatenate(conflicts)
+        doors = (
+            int(_starts_place(conflicts, self.settings.place_m).sum())
+            if self.settings.doors_per_place
+            else len(conflicts)
+        )
         if stacked and not cluster.forced:
             i, j = np.array(stacked).T
             support = self.evidence.per_pair(A[i], B[j], relative[i, j], self.settings)
             if (support <= 0).any():
                 return None  # a pano standing in another's room with no view agreeing
         i, j = np.nonzero(self.has_pair[np.ix_(A, B)])
-        evidence = self.evidence.of(A[i], B[j], relative[i, j], self.settings)
+        if self.settings.evidence_per_place:
+            poses = state.poses.copy()
+            poses[B] = moved
+            rows = self.evidence.agreeing(A[i], B[j], relative[i, j], self.settings)
+            evidence = self.evidence.by_place(rows, poses, self.settings.place_m)
+        else:
+            evidence = self.evidence.of(A[i], B[j], relative[i, j], self.settings)
         gain = evidence - self.settings.door_penalty * doors
         result = (gain, evidence, doors, B, moved)
         self._merge_cache[key] = result
@@ -778,7 +883,7 @@ def assemble(
         selected=assembler.selected(state),
         groups=groups,
         poses=state.poses,
-        objective=state.objective(settings),
+        objective=state.objective(assembler.settings),
         evidence=state.evidence,
         door_conflicts=state.door_conflicts,
         clusters=len(assembler.clusters),

@@ -4,6 +4,7 @@ alignment and the floor refutes it."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -101,7 +102,7 @@ def test_one_door_claimed_by_two_rooms():
         (0, 2, behind_door_2),  # right
     ]
     hypotheses = _hypotheses(pano_ids, edges)
-    scores = np.array([0.9, 0.6, 0.95, 0.7])
+    scores = np.array([0.9, 0.75, 0.95, 0.8])
     result = assemble(pano_ids, hypotheses, scores, layouts)
     assert len(result.groups) == 1
     # one room per door, whichever the scores preferred
@@ -167,7 +168,7 @@ def test_the_search_returns_the_best_arrangement_it_held():
     # Room r has three panos, joined to each other by confident alignments (0.95); a's
     # alignment to r1 scores 0.8, those to r2 and r3 (one door, seen badly) 0.2 each.
     # Merged whole, the floor counts the two doubts against the one confident view
-    # (objective 2.21 - 0.35); r apart from a scores 2.21. A beam that took a-r1 first can
+    # (objective 1.57 - 0.98); r apart from a scores 1.57. A beam that took a-r1 first can
     # still merge on to the whole floor, one that holds r apart cannot merge further:
     # the search must still return the better of the two.
     pano_ids = ["a", "r1", "r2", "r3"]
@@ -182,11 +183,41 @@ def test_the_search_returns_the_best_arrangement_it_held():
     edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
     hypotheses = _hypotheses(pano_ids, edges)
     scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
-    result = assemble(pano_ids, hypotheses, scores, layouts, AssembleSettings(complete=False))
+    settings = AssembleSettings(complete=False)
+    result = assemble(pano_ids, hypotheses, scores, layouts, settings)
     assert sorted(map(sorted, result.groups)) == [[0], [1, 2, 3]]
     assert result.objective == pytest.approx(
-        3 * evidence_weights(np.array([0.95]), AssembleSettings())[0]
+        3 * evidence_weights(np.array([0.95]), settings.for_layouts(layouts))[0]
     )
+
+
+def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotated():
+    # Room a and room r (three panos) share one door. a's alignments to r's panos all go
+    # through it: the view from r1 is confident (0.8), those from r2 and r3 doubt it (0.2).
+    # Annotated, the door is one place and its best view decides: r joins a. Predicted,
+    # every pano pair counts, and the two doubts outweigh the confident view.
+    pano_ids = ["a", "r1", "r2", "r3"]
+    truth = np.array(
+        [cv.pose(0, 0, 0), cv.pose(3.7, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
+    )
+    door_a = WDO("door", np.array([2.0, -0.45]), np.array([2.0, 0.45]))
+    layouts = [_room(2.0, 1.5, [door_a])]
+    for k in (1, 2, 3):  # r's room from 2.2 to 5.2 along x, its door in the wall at 2.2
+        at = truth[k][:2]
+        polygon = np.array([[2.2, -1.5], [5.2, -1.5], [5.2, 1.5], [2.2, 1.5]]) - at
+        door = WDO("door", np.array([2.2, 0.45]) - at, np.array([2.2, -0.45]) - at)
+        layouts.append(RoomLayout("p", polygon, np.ones(4), [door], 1.5, 2.6, "gt"))
+    edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
+    edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
+    hypotheses = _hypotheses(pano_ids, edges)
+    scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
+    settings = AssembleSettings(complete=False)
+    annotated = assemble(pano_ids, hypotheses, scores, layouts, settings)
+    assert len(annotated.groups) == 1
+    _placed_right(annotated, truth, hypotheses, [0, 1, 2, 3])
+    predicted_layouts = [replace(layout, source="horizon_net") for layout in layouts]
+    predicted = assemble(pano_ids, hypotheses, scores, predicted_layouts, settings)
+    assert sorted(map(sorted, predicted.groups)) == [[0], [1, 2, 3]]
 
 
 def _random_floor(seed: int, n: int = 12):
@@ -249,14 +280,14 @@ def test_an_annotators_accept_is_merged_first_and_a_reject_never():
 
 
 def test_settings_change_the_objective():
-    # A lone alignment the verifier doubts (0.4) is no evidence with the default offset
-    # (0.5): the two panos stay apart unless the floor leaves them one place.
+    # A lone alignment the verifier doubts (0.4) is no evidence with the default offsets
+    # (0.5, or 0.7 for annotated layouts): the two panos stay apart unless the floor leaves them one place.
     pano_ids = ["a", "b"]
     hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(4.2, 0, 0)), (0, 1, cv.pose(0, 3.2, 0))])
     layouts = [_room(2.0, 1.5), _room(2.0, 1.5)]
     scores = np.array([0.4, 0.4])
     assert len(assemble(pano_ids, hypotheses, scores, layouts).groups) == 2
-    lenient = AssembleSettings(evidence_offset=0.3)
+    lenient = AssembleSettings(evidence_offset=0.3, annotated={})
     assert len(assemble(pano_ids, hypotheses, scores, layouts, lenient).groups) == 1
 
 
