@@ -164,24 +164,36 @@ def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
     assert len(joined.groups) == 1 and (joined.join_rank == -1).all()
 
 
+def _three_views_of_a_room(doors: bool):
+    """Pano a in its room and room r (3 m x 3 m, beyond a's wall at x = 2) seen from three
+    panos r1-r3, with every alignment between r's panos and from a to each of them; with
+    ``doors`` they all go through one door of each room."""
+    pano_ids = ["a", "r1", "r2", "r3"]
+    truth = np.array(
+        [cv.pose(0, 0, 0), cv.pose(3.7, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
+    )
+    door_a = WDO("door", np.array([2.0, -0.45]), np.array([2.0, 0.45]))
+    layouts = [_room(2.0, 1.5, [door_a] if doors else [])]
+    for k in (1, 2, 3):  # r's room from 2.2 to 5.2 along x, its door in the wall at 2.2
+        at = truth[k][:2]
+        polygon = np.array([[2.2, -1.5], [5.2, -1.5], [5.2, 1.5], [2.2, 1.5]]) - at
+        door = WDO("door", np.array([2.2, 0.45]) - at, np.array([2.2, -0.45]) - at)
+        layouts.append(
+            RoomLayout("p", polygon, np.ones(4), [door] if doors else [], 1.5, 2.6, "gt")
+        )
+    edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
+    edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
+    return pano_ids, truth, layouts, _hypotheses(pano_ids, edges)
+
+
 def test_the_search_returns_the_best_arrangement_it_held():
     # Room r has three panos, joined to each other by confident alignments (0.95); a's
-    # alignment to r1 scores 0.8, those to r2 and r3 (one door, seen badly) 0.2 each.
-    # Merged whole, the floor counts the two doubts against the one confident view
+    # alignment to r1 scores 0.8, those to r2 and r3 0.2 each (no W/D/O drawn: three
+    # places). Merged whole, the floor counts the two doubts against the one confident view
     # (objective 1.57 - 0.98); r apart from a scores 1.57. A beam that took a-r1 first can
     # still merge on to the whole floor, one that holds r apart cannot merge further:
     # the search must still return the better of the two.
-    pano_ids = ["a", "r1", "r2", "r3"]
-    truth = np.array(
-        [cv.pose(0, 0, 0), cv.pose(3.2, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
-    )
-    layouts = [_room(2.0, 1.5)]
-    for k in (1, 2, 3):  # r's room, 3 m x 3 m from 4.2 to 7.2 along x, in each pano's frame
-        polygon = np.array([[4.2, -1.5], [7.2, -1.5], [7.2, 1.5], [4.2, 1.5]]) - truth[k][:2]
-        layouts.append(RoomLayout("p", polygon, np.ones(4), [], 1.5, 2.6, "gt"))
-    edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
-    edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
-    hypotheses = _hypotheses(pano_ids, edges)
+    pano_ids, _, layouts, hypotheses = _three_views_of_a_room(doors=False)
     scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
     settings = AssembleSettings(complete=False)
     result = assemble(pano_ids, hypotheses, scores, layouts, settings)
@@ -192,24 +204,10 @@ def test_the_search_returns_the_best_arrangement_it_held():
 
 
 def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotated():
-    # Room a and room r (three panos) share one door. a's alignments to r's panos all go
-    # through it: the view from r1 is confident (0.8), those from r2 and r3 doubt it (0.2).
-    # Annotated, the door is one place and its best view decides: r joins a. Predicted,
-    # every pano pair counts, and the two doubts outweigh the confident view.
-    pano_ids = ["a", "r1", "r2", "r3"]
-    truth = np.array(
-        [cv.pose(0, 0, 0), cv.pose(3.7, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
-    )
-    door_a = WDO("door", np.array([2.0, -0.45]), np.array([2.0, 0.45]))
-    layouts = [_room(2.0, 1.5, [door_a])]
-    for k in (1, 2, 3):  # r's room from 2.2 to 5.2 along x, its door in the wall at 2.2
-        at = truth[k][:2]
-        polygon = np.array([[2.2, -1.5], [5.2, -1.5], [5.2, 1.5], [2.2, 1.5]]) - at
-        door = WDO("door", np.array([2.2, 0.45]) - at, np.array([2.2, -0.45]) - at)
-        layouts.append(RoomLayout("p", polygon, np.ones(4), [door], 1.5, 2.6, "gt"))
-    edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
-    edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
-    hypotheses = _hypotheses(pano_ids, edges)
+    # The same floor, the alignments from a to r through one door. Annotated, the door is
+    # one place and its best view (0.8) decides: r joins a. Predicted, every pano pair
+    # counts, and the two doubts (0.2) outweigh the confident view.
+    pano_ids, truth, layouts, hypotheses = _three_views_of_a_room(doors=True)
     scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
     settings = AssembleSettings(complete=False)
     annotated = assemble(pano_ids, hypotheses, scores, layouts, settings)
