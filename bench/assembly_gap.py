@@ -55,7 +55,9 @@ def truth_objective(assembler: Assembler, wTi: np.ndarray) -> dict:
     p, q = np.nonzero(np.triu(assembler.has_pair, 1))
     if settings.evidence_per_place:
         rows = assembler.evidence.agreeing(p, q, cv.between(wTi[p], wTi[q]), settings)
-        evidence = assembler.evidence.by_place(rows, wTi, settings.place_m)
+        evidence = assembler.evidence.by_place(
+            rows, wTi, settings.place_m, settings.doubts_beside_a_confirmed_place
+        )
     else:
         evidence = assembler.evidence.of(p, q, cv.between(wTi[p], wTi[q]), settings)
     doors = clashes = 0

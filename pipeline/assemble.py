@@ -18,7 +18,8 @@ in its group's frame); its objective is
 to [-1, 1] (``evidence_weights``): an agreeing hypothesis the verifier doubts counts
 against X. Where every layout is annotated (``AssembleSettings.annotated``), a merge's
 agreeing hypotheses count once per place (those whose W/D/O meet within ``place_m`` in the
-merged floor: one door seen from several panos), by the largest weight. So an arrangement is scored by all its pairs at once: a cycle of alignments
+merged floor: one door seen from several panos), by the largest weight, and a place every
+view doubts counts against the merge only where no other place confirms it. So an arrangement is scored by all its pairs at once: a cycle of alignments
 that agree adds every one of its edges' evidence, a wrong alignment that puts a room where
 another pano's room already stands is refused, and a wrong one that agrees with nothing
 adds only its own weight.
@@ -95,7 +96,11 @@ def wdo_probes(
 
 
 #: ``AssembleSettings.annotated``: chosen on the validation floors with GT layouts
-ANNOTATED = {"evidence_per_place": True, "evidence_offset": 0.7}
+ANNOTATED = {
+    "evidence_per_place": True,
+    "evidence_offset": 0.7,
+    "doubts_beside_a_confirmed_place": False,
+}
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,11 @@ class AssembleSettings:
     #: by the largest weight; False: every hypothesis counts
     evidence_per_place: bool = False
     place_m: float = 0.4
+    #: counted per place: whether the places every view doubts count against a merge that
+    #: another place confirms (a positive weight); False: they count nothing there, as a
+    #: door the verifier sees badly from every pano (an open leaf, a room lit apart) says
+    #: little against a join its other door confirms
+    doubts_beside_a_confirmed_place: bool = True
     #: whether the W/D/O of two views of one room (IoU >= ONE_ROOM_IOU) that open into
     #: the other's wall count as door conflicts
     one_room_door_conflicts: bool = True
@@ -376,10 +386,13 @@ class _Evidence:
         """Total weight of the agreeing hypotheses."""
         return float(self.weights[self.agreeing(p, q, pTq, settings)].sum())
 
-    def by_place(self, rows: np.ndarray, poses: np.ndarray, place_m: float) -> float:
+    def by_place(
+        self, rows: np.ndarray, poses: np.ndarray, place_m: float, doubts: bool = True
+    ) -> float:
         """The weight of hypotheses ``rows`` counted once per place: their matched W/D/O's
         midpoint in the frame of ``poses`` (every pano's, (n, 3)), the heaviest of those
-        within ``place_m`` of each other."""
+        within ``place_m`` of each other. Without ``doubts``, places of negative weight
+        count only where no place is positive."""
         if not len(rows):
             return 0.0
         points = 0.5 * (
@@ -388,7 +401,10 @@ class _Evidence:
         )
         order = np.argsort(-self.weights[rows], kind="stable")  # heaviest first
         weights = self.weights[rows][order]
-        return float(weights[_starts_place(points[order], place_m)].sum())
+        places = weights[_starts_place(points[order], place_m)]
+        if not doubts and places[0] > 0:  # heaviest first: a place confirms the merge
+            places = places[places > 0]
+        return float(places.sum())
 
     def per_pair(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
         """Total weight of the agreeing hypotheses of each pair (p[i], q[i])."""
@@ -607,7 +623,9 @@ class Assembler:
             poses = state.poses.copy()
             poses[B] = moved
             rows = self.evidence.agreeing(A[i], B[j], relative[i, j], self.settings)
-            evidence = self.evidence.by_place(rows, poses, self.settings.place_m)
+            evidence = self.evidence.by_place(
+                rows, poses, self.settings.place_m, self.settings.doubts_beside_a_confirmed_place
+            )
         else:
             evidence = self.evidence.of(A[i], B[j], relative[i, j], self.settings)
         gain = evidence - self.settings.door_penalty * doors

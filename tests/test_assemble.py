@@ -167,20 +167,22 @@ def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
 def _three_views_of_a_room(doors: bool):
     """Pano a in its room and room r (3 m x 3 m, beyond a's wall at x = 2) seen from three
     panos r1-r3, with every alignment between r's panos and from a to each of them; with
-    ``doors`` they all go through one door of each room."""
+    ``doors`` they all go through one door of each room (each layout's W/D/O 0), and each
+    room has an archway into the other 1 m from it along the wall (W/D/O 1)."""
     pano_ids = ["a", "r1", "r2", "r3"]
     truth = np.array(
         [cv.pose(0, 0, 0), cv.pose(3.7, 0, 0), cv.pose(4.5, 0.8, 0), cv.pose(4.5, -0.8, 0)]
     )
     door_a = WDO("door", np.array([2.0, -0.45]), np.array([2.0, 0.45]))
-    layouts = [_room(2.0, 1.5, [door_a] if doors else [])]
+    arch_a = WDO("opening", np.array([2.0, 0.7]), np.array([2.0, 1.3]))
+    layouts = [_room(2.0, 1.5, [door_a, arch_a] if doors else [])]
     for k in (1, 2, 3):  # r's room from 2.2 to 5.2 along x, its door in the wall at 2.2
         at = truth[k][:2]
         polygon = np.array([[2.2, -1.5], [5.2, -1.5], [5.2, 1.5], [2.2, 1.5]]) - at
         door = WDO("door", np.array([2.2, 0.45]) - at, np.array([2.2, -0.45]) - at)
-        layouts.append(
-            RoomLayout("p", polygon, np.ones(4), [door] if doors else [], 1.5, 2.6, "gt")
-        )
+        arch = WDO("opening", np.array([2.2, 1.3]) - at, np.array([2.2, 0.7]) - at)
+        wdos = [door, arch] if doors else []
+        layouts.append(RoomLayout("p", polygon, np.ones(4), wdos, 1.5, 2.6, "gt"))
     edges = [(i, j, cv.between(truth[i], truth[j])) for i, j in [(1, 2), (1, 3), (2, 3)]]
     edges += [(0, k, cv.between(truth[0], truth[k])) for k in (1, 2, 3)]
     return pano_ids, truth, layouts, _hypotheses(pano_ids, edges)
@@ -188,19 +190,17 @@ def _three_views_of_a_room(doors: bool):
 
 def test_the_search_returns_the_best_arrangement_it_held():
     # Room r has three panos, joined to each other by confident alignments (0.95); a's
-    # alignment to r1 scores 0.8, those to r2 and r3 0.2 each (no W/D/O drawn: three
-    # places). Merged whole, the floor counts the two doubts against the one confident view
-    # (objective 1.57 - 0.98); r apart from a scores 1.57. A beam that took a-r1 first can
+    # alignment to r1 scores 0.8, those to r2 and r3 0.2 each, every hypothesis counted.
+    # Merged whole, the floor counts the two doubts against the one confident view
+    # (objective 2.21 - 0.35); r apart from a scores 2.21. A beam that took a-r1 first can
     # still merge on to the whole floor, one that holds r apart cannot merge further:
     # the search must still return the better of the two.
     pano_ids, _, layouts, hypotheses = _three_views_of_a_room(doors=False)
     scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
-    settings = AssembleSettings(complete=False)
+    settings = AssembleSettings(complete=False, annotated={})
     result = assemble(pano_ids, hypotheses, scores, layouts, settings)
     assert sorted(map(sorted, result.groups)) == [[0], [1, 2, 3]]
-    assert result.objective == pytest.approx(
-        3 * evidence_weights(np.array([0.95]), settings.for_layouts(layouts))[0]
-    )
+    assert result.objective == pytest.approx(3 * evidence_weights(np.array([0.95]), settings)[0])
 
 
 def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotated():
@@ -216,6 +216,24 @@ def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotate
     predicted_layouts = [replace(layout, source="horizon_net") for layout in layouts]
     predicted = assemble(pano_ids, hypotheses, scores, predicted_layouts, settings)
     assert sorted(map(sorted, predicted.groups)) == [[0], [1, 2, 3]]
+
+
+def test_a_place_every_view_doubts_counts_nothing_beside_a_confirmed_one():
+    # The same floor; a to r1 through the door (0.8), a to r2 and r3 through the archway
+    # beside it, which both views doubt (0.2): two places. Annotated, the door confirms
+    # the join and the archway, seen badly, says nothing against it; counted against it,
+    # the doubted place would outweigh the door.
+    pano_ids, truth, layouts, hypotheses = _three_views_of_a_room(doors=True)
+    hypotheses.wdo_a[4:] = hypotheses.wdo_b[4:] = 1
+    scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
+    settings = AssembleSettings(complete=False)
+    result = assemble(pano_ids, hypotheses, scores, layouts, settings)
+    assert len(result.groups) == 1
+    _placed_right(result, truth, hypotheses, [0, 1, 2, 3])
+    counted = replace(
+        settings, annotated={**settings.annotated, "doubts_beside_a_confirmed_place": True}
+    )
+    assert len(assemble(pano_ids, hypotheses, scores, layouts, counted).groups) == 2
 
 
 def _random_floor(seed: int, n: int = 12):
