@@ -153,7 +153,7 @@ class AssembleSettings:
     door_match_m: float = DOOR_MATCH_M
     #: fields that differ where every layout is annotated (ground truth) rather than
     #: predicted (see ``for_layouts``)
-    annotated: dict = field(default_factory=lambda: dict(ANNOTATED))
+    annotated: dict[str, object] = field(default_factory=lambda: dict(ANNOTATED))
 
     def for_layouts(self, layouts: list[RoomLayout]) -> AssembleSettings:
         """The settings for a tour's layouts: with ``annotated`` applied where all are
