@@ -19,10 +19,11 @@ to [-1, 1] (``evidence_weights``): an agreeing hypothesis the verifier doubts co
 against X. Where every layout is annotated (``AssembleSettings.annotated``), a merge's
 agreeing hypotheses count once per place (those whose W/D/O meet within ``place_m`` in the
 merged floor: one door seen from several panos), by the largest weight, and a place every
-view doubts counts against the merge only where no other place confirms it. So an arrangement is scored by all its pairs at once: a cycle of alignments
-that agree adds every one of its edges' evidence, a wrong alignment that puts a room where
-another pano's room already stands is refused, and a wrong one that agrees with nothing
-adds only its own weight.
+view doubts counts against the merge only where no other place confirms it. So an
+arrangement is scored by all its pairs at once: a cycle of alignments that agree adds every
+one of its edges' evidence, a wrong alignment that puts a room where another pano's room
+already stands is refused, and a wrong one that agrees with nothing adds only its own
+weight.
 
 The search is a beam search over merges of groups (``beam_width`` arrangements kept, each
 expanded by its ``merges_per_state`` best merges), from single panos. A merge's candidates are
@@ -396,8 +397,8 @@ class _Evidence:
         if not len(rows):
             return 0.0
         points = 0.5 * (
-            _transform_rows(poses[self.pano_a[rows]], self.centre_a[rows])
-            + _transform_rows(poses[self.pano_b[rows]], self.centre_b[rows])
+            _placed(poses[self.pano_a[rows]], self.centre_a[rows])
+            + _placed(poses[self.pano_b[rows]], self.centre_b[rows])
         )
         order = np.argsort(-self.weights[rows], kind="stable")  # heaviest first
         weights = self.weights[rows][order]
@@ -422,6 +423,11 @@ def _centres_of(centres: list[np.ndarray], panos: np.ndarray, wdos: np.ndarray) 
     return flat[np.where(valid, 1 + offsets[panos] + wdos, 0)]
 
 
+def _placed(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(m, 2): point i, in its pano's frame, placed by pose i of that pano."""
+    return cv.compose(poses, np.column_stack([points, np.zeros(len(points))]))[:, :2]
+
+
 def _starts_place(points: np.ndarray, place_m: float) -> np.ndarray:
     """(k,) bool: which of ``points`` (k, 2), taken in order, start a place; a point
     within ``place_m`` of an earlier one that started a place is of that place."""
@@ -432,13 +438,6 @@ def _starts_place(points: np.ndarray, place_m: float) -> np.ndarray:
             starts[k] = True
             taken |= near[k]
     return starts
-
-
-def _transform_rows(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(m, 2): point i by pose i."""
-    cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    x, y = points[:, 0], points[:, 1]
-    return np.column_stack([cos * x - sin * y + poses[:, 0], sin * x + cos * y + poses[:, 1]])
 
 
 def _cycle_lookahead(clusters: list[Cluster], n: int, settings: AssembleSettings) -> np.ndarray:
