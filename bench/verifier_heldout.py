@@ -5,8 +5,8 @@
 Reads the held-out split that ``python -m pipeline.training.dataset --config CONFIG`` cached
 (every hypothesis of the config's validation tours, at the real class balance), scores it
 with onnxruntime through ``OnnxVerifier`` (the file's sha256 and input spec checked against
-its card), and prints average precision, precision / recall / F1 at the card's threshold and
-the best recall anywhere on the curve at precision >= 0.90, overall, by layout source and by
+its card; its geometry features taken by name from a cache that may hold more), and prints
+average precision, precision / recall / F1 at the card's threshold and the best recall anywhere on the curve at precision >= 0.90, overall, by layout source and by
 W/D/O type and rotation case; then the best recall at a few other precisions and, where the
 cache holds each sample's ``tolerance_share``, the recall of right hypotheses by how far
 their pose is from the truth. It reproduces the card's validation figures from the model
@@ -62,11 +62,13 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     config = load_config(args.config)
     verifier = OnnxVerifier(args.model)
-    cached = config["input"].get("geometry", {}).get("features")
-    if cached is not None and list(cached) != list(verifier.card.geometry_features):
+    cached = list(config["input"].get("geometry", {}).get("features", []))
+    wanted = list(verifier.card.geometry_features)
+    missing_features = [name for name in wanted if name not in cached]
+    if missing_features:
         sys.exit(
-            f"{args.config}: its cached geometry features differ from {args.model}'s card; "
-            "give the config the model was trained with"
+            f"{args.config}: its cache lacks {missing_features}, which {args.model}'s card "
+            "names; give a config whose geometry features include the model's"
         )
     cache = Path(config["data"]["cache_dir"]) / "val"
     files = [cache / f"tour_{seed}.npz" for seed in tour_seeds(config["data"])["val"]]
@@ -77,6 +79,8 @@ def main(argv: list[str] | None = None) -> None:
             f"python -m pipeline.training.dataset --config {args.config}"
         )
     split = load_split(files)
+    if "geometry" in split:  # the card's features, by name, from a cache that may hold more
+        split["geometry"] = split["geometry"][:, [cached.index(name) for name in wanted]]
     scores = heldout_scores(verifier, split)
     y = split["y"].astype(bool)
     threshold = verifier.classification_threshold

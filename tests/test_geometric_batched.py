@@ -116,7 +116,7 @@ def _one_hypothesis(hyps, k, tour, bevs, colour: bool) -> np.ndarray:
         ceiling_ncc = _ncc(small[a][1], bev_lib.warp_to(small[b][1], aTb, RES, SIZE, RES), both)
     wa, wb = layout_a.wdos[hyps.wdo_a[k]], layout_b.wdos[hyps.wdo_b[k]]
 
-    door_view, colours, views = 0.0, [], []
+    door_view, colours, views, signed = 0.0, [], [], []
     if hyps.rotation_case[k] == 180:
         sides = ((a, b, aTb, hyps.wdo_a[k]), (b, a, cv.inverse(aTb), hyps.wdo_b[k]))
         for this, other, pose, wdo_index in sides:
@@ -135,6 +135,11 @@ def _one_hypothesis(hyps, k, tour, bevs, colour: bool) -> np.ndarray:
             if colour and region.sum() >= geometric.DOOR_VIEW_MIN_PIXELS // 2:
                 lab_this = small[this][3][box][region]
                 lab_other = _window(small[other][3], pose, (x, y, w, h))[region]
+                ratio = (lab_this[:, 0].mean() + 1.0) / (lab_other[:, 0].mean() + 1.0)
+                signed.append(
+                    [float(np.log(ratio))]
+                    + [float(np.median(lab_this[:, c] - lab_other[:, c])) / 100.0 for c in range(3)]
+                )
                 colours.append(
                     (
                         float(np.median(np.linalg.norm(lab_this[:, 1:] - lab_other[:, 1:], axis=1)))
@@ -152,10 +157,14 @@ def _one_hypothesis(hyps, k, tour, bevs, colour: bool) -> np.ndarray:
                     )
                 )
         door_view = float(np.mean(views)) if views else 0.0
-    extra = np.mean(colours, axis=0) if colours else np.zeros(5)
+    extra = list(np.mean(colours, axis=0)) if colours else [0.0] * 5
+    two_way = [0.0] * 4
+    if len(signed) == 2:  # seen both ways: the sums of the signed differences
+        total = np.add(*signed)
+        two_way = [abs(total[0]), abs(total[1]), float(np.hypot(total[2], total[3])), 1.0]
     row = [iou, pen_a, pen_b, camera, wall, matches, clashes, floor_ncc, ceiling_ncc, overlap]
     row += [min(wa.width, wb.width) / max(wa.width, wb.width), door_view]
-    return np.concatenate([row, extra if colour else []])
+    return np.concatenate([row, extra + two_way if colour else []])
 
 
 @pytest.mark.parametrize("source", ["gt", "horizon_net"])
@@ -165,10 +174,13 @@ def test_batched_features_equal_one_hypothesis_at_a_time(tour_dir, source, monke
     bevs = render_tour_bevs(tour)
     assert len(hyps) > 40 and (hyps.rotation_case == 180).any()
     features = geometric.geometric_features(hyps, tour, bevs, door_view_colour=True)
-    assert features.shape == (len(hyps), len(geometric.FEATURES) + 5)
+    colour = len(geometric.FEATURES) + np.arange(len(geometric.DOOR_VIEW_COLOUR_FEATURES))
+    assert features.shape == (len(hyps), colour[-1] + 1)
     # Both door-view directions and the colour features are exercised somewhere.
     assert (features[:, geometric.FEATURES.index("door_view_ncc")] != 0).any()
-    assert (features[:, -1] == 1.0).any()
+    named = dict(zip(geometric.DOOR_VIEW_COLOUR_FEATURES, colour, strict=True))
+    assert (features[:, named["door_view_seen"]] == 1.0).any()
+    assert (features[:, named["door_view_both_seen"]] == 1.0).any()
     for k in range(len(hyps)):
         np.testing.assert_array_equal(features[k], _one_hypothesis(hyps, k, tour, bevs, True))
     plain = geometric.geometric_features(hyps, tour, bevs)

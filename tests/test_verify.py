@@ -223,3 +223,42 @@ def test_the_learned_verifier_is_the_default_when_its_model_is_present(tmp_path)
     # A model named explicitly is meant to be used, shipped one or not.
     named = ReconstructOptions(model=str(tmp_path / "other.onnx"))
     assert default_verifier_name(named, tmp_path / "absent.onnx") == "onnx"
+
+
+def _lab(rgb_linear: np.ndarray) -> np.ndarray:
+    """(P, 3) linear RGB in [0, 1] -> OpenCV's 8-bit CIELAB, as the BEV floors give it."""
+    srgb = np.where(
+        rgb_linear <= 0.0031308, 12.92 * rgb_linear, 1.055 * rgb_linear ** (1 / 2.4) - 0.055
+    )
+    bgr = np.clip(np.round(srgb[:, ::-1] * 255), 0, 255).astype(np.uint8)[None]
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB)[0].astype(np.float32)
+
+
+def test_two_way_door_colours_cancel_each_cameras_exposure_and_balance():
+    """A camera exposes and balances for its own room: seen through a right door, the other
+    room's floor differs one way by the two cameras' gains, and the two ways cancel."""
+    from pipeline.verifiers.geometric import _door_view_colour, _two_way
+
+    rng = np.random.default_rng(0)
+    wood = np.clip(np.array([0.35, 0.22, 0.12]) * rng.uniform(0.8, 1.2, (300, 1)), 0, 1)
+    carpet = np.clip(np.array([0.25, 0.25, 0.27]) * rng.uniform(0.8, 1.2, (300, 1)), 0, 1)
+    tile = np.clip(np.array([0.6, 0.6, 0.55]) * rng.uniform(0.9, 1.1, (300, 1)), 0, 1)
+    gain_a = np.array([1.6, 1.45, 1.2])  # a's room is dim and warm-lit: a opens up, cools
+    gain_b = np.array([0.8, 0.85, 1.0])
+
+    def direction(this_camera, other_camera, material):
+        return _door_view_colour(_lab(material * this_camera), _lab(material * other_camera), 300)
+
+    # Right: a sees b's carpet through the door, b sees a's wood.
+    forward = direction(gain_a, gain_b, carpet)
+    backward = direction(gain_b, gain_a, wood)
+    exposure, lightness, chroma, both = _two_way(forward, backward)
+    for one_way in (forward, backward):  # each way alone: far apart
+        assert one_way.features[1] > 0.3 and one_way.features[2] > 0.2
+    assert max(exposure, lightness) < 0.03 and both == 1.0
+    # Chroma scales with lightness, so a gain shifts a*b* by more for a coloured floor.
+    assert chroma < 0.5 * min(forward.features[0], backward.features[0])
+    # Wrong: b's frame put where a sees tile through the door (another room's floor).
+    wrong_forward = _door_view_colour(_lab(tile * gain_a), _lab(carpet * gain_b), 300)
+    wrong = _two_way(wrong_forward, backward)
+    assert wrong[0] > 0.2 and wrong[1] > 0.3

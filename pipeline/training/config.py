@@ -49,6 +49,8 @@ class VerifierData(_Strict):
     workers: int = Field(1, ge=1)
     #: every room its own light level and colour, each pano exposed for its own room
     room_lighting: bool = False
+    #: the share of tours lit so, each tour drawn by its seed (where room_lighting is false)
+    room_lighting_share: float = Field(0.0, ge=0, le=1)
 
 
 class GeometryInput(_Strict):

@@ -22,7 +22,7 @@ skipped, so an interrupted run resumes. No torch here.
 * Validation tours keep every hypothesis as the pipeline generates it, so
   precision and recall are measured at the real class balance.
 
-``python -m pipeline.training.dataset --config configs/verifier.json``
+``python -m pipeline.training.dataset --config configs/verifier.json [--split val]``
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def synth_options(seed: int, data: dict):
         height=int(data["height"]),
         furnished=bool(rng.random() < float(data["furnished_fraction"])),
         layout_noise=float(rng.uniform(*data["layout_noise"])),
-        room_lighting=bool(data.get("room_lighting", False)),
+        room_lighting=bool(data.get("room_lighting", False))
+        or bool(rng.random() < float(data.get("room_lighting_share", 0.0))),
     )
     # ``zind_like_train`` tours: every other setting of the recipe, floors as hard as real homes
     return zind_like(options) if seed in _seed_range(data, "zind_like_train") else options
@@ -261,10 +262,12 @@ def _work(job: tuple[int, str, dict]) -> str:
         return f"tour {seed}: failed ({error!r})"
 
 
-def build_all(config: dict, log=print) -> dict[str, list[Path]]:
+def build_all(
+    config: dict, log=print, splits: tuple[str, ...] = ("val", "train")
+) -> dict[str, list[Path]]:
     data = config["data"]
-    seeds = tour_seeds(data)
-    jobs = [(s, split, config) for split in ("val", "train") for s in seeds[split]]
+    seeds = {split: s for split, s in tour_seeds(data).items() if split in splits}
+    jobs = [(s, split, config) for split in splits for s in seeds[split]]
     start = time.perf_counter()
     # one OpenCV thread per worker, set before the fork (see parallel.opencv_threads)
     with (
@@ -285,8 +288,10 @@ def build_all(config: dict, log=print) -> dict[str, list[Path]]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=Path("configs/verifier.json"))
+    parser.add_argument("--split", choices=("val", "train"), help="only this split (default: both)")
     args = parser.parse_args(argv)
-    files = build_all(load_config(args.config))
+    splits = (args.split,) if args.split else ("val", "train")
+    files = build_all(load_config(args.config), splits=splits)
     print({k: len(v) for k, v in files.items()})
 
 

@@ -195,28 +195,59 @@ def _warp_window(
 #: (CIELAB a*b*, /100), the median lightness difference (/100), the |log| ratio of mean
 #: lightness (exposure differs per camera), the share of the wedge the other room fills,
 #: and whether the view was seen at all (the others are 0 when not).
+#:
+#: A real camera exposes and white-balances for its own room, so one direction's colours
+#: differ by the two cameras' gains even where the hypothesis is right. Seen both ways,
+#: the gains cancel: a's view of b's floor over b's own view of it, times b's view of a's
+#: floor over a's own, is 1 for a right hypothesis whatever each camera's gain. The
+#: ``door_view_two_way_*`` features are the size of that product's logarithm (mean
+#: lightness), and of the sum of the two directions' signed median differences (lightness,
+#: and chroma as an a*b* vector), where both directions are seen; 0 otherwise, as
+#: ``door_view_both_seen`` says.
 DOOR_VIEW_COLOUR_FEATURES = (
     "door_view_chroma",
     "door_view_lightness",
     "door_view_exposure",
     "door_view_fill",
     "door_view_seen",
+    "door_view_two_way_exposure",
+    "door_view_two_way_lightness",
+    "door_view_two_way_chroma",
+    "door_view_both_seen",
 )
+#: The one-direction features, averaged over the directions seen.
+ONE_WAY = 5
 
 
-def _door_view_colour(
-    this: np.ndarray, other: np.ndarray, wedge_pixels: int
-) -> tuple[float, float, float, float, float]:
-    """The colour features of one direction: ``this`` and ``other`` (P, 3) are the CIELAB
-    colours of the region's P pixels (at least DOOR_VIEW_MIN_PIXELS // 2), ``wedge_pixels``
-    the wedge's size."""
-    return (
-        _median(np.linalg.norm(this[:, 1:] - other[:, 1:], axis=1)) / 100.0,
-        _median(np.abs(this[:, 0] - other[:, 0])) / 100.0,
-        abs(float(np.log((this[:, 0].mean() + 1.0) / (other[:, 0].mean() + 1.0)))),
+@dataclass
+class _DirectionColour:
+    """One direction of the door view's colour: its features and its signed differences."""
+
+    features: tuple[float, float, float, float, float]  # the ONE_WAY features
+    signed: np.ndarray  # (4,): log mean-lightness ratio, median L*, a*, b* differences (/100)
+
+
+def _door_view_colour(this: np.ndarray, other: np.ndarray, wedge_pixels: int) -> _DirectionColour:
+    """The colour of one direction: ``this`` and ``other`` (P, 3) are the CIELAB colours of
+    the region's P pixels (at least DOOR_VIEW_MIN_PIXELS // 2), ``wedge_pixels`` the
+    wedge's size."""
+    difference = this - other
+    log_ratio = float(np.log((this[:, 0].mean() + 1.0) / (other[:, 0].mean() + 1.0)))
+    features = (
+        _median(np.linalg.norm(difference[:, 1:], axis=1)) / 100.0,
+        _median(np.abs(difference[:, 0])) / 100.0,
+        abs(log_ratio),
         float(len(this)) / max(float(wedge_pixels), 1.0),
         1.0,
     )
+    signed = [log_ratio] + [_median(difference[:, c]) / 100.0 for c in range(3)]
+    return _DirectionColour(features, np.array(signed))
+
+
+def _two_way(forward: _DirectionColour, backward: _DirectionColour) -> tuple[float, ...]:
+    """The door_view_two_way_* features and door_view_both_seen, both directions seen."""
+    total = forward.signed + backward.signed
+    return abs(float(total[0])), abs(float(total[1])), float(np.hypot(total[2], total[3])), 1.0
 
 
 def _median(values: np.ndarray) -> float:
@@ -389,7 +420,7 @@ def _door_view(
     matrix: np.ndarray,
     wedge: _Wedge,
     colour: bool,
-) -> tuple[float | None, tuple[float, ...] | None]:
+) -> tuple[float | None, _DirectionColour | None]:
     """One direction of the door view: the texture NCC (None under 200 pixels) and, with
     ``colour``, the colour features (None when too little is seen) of the other pano's floor
     (warped into this frame by ``matrix``) through this pano's wedge."""
@@ -554,7 +585,10 @@ def geometric_features(
                     colours.append(seen)
             features[k, column["door_view_ncc"]] = float(np.mean(door_views)) if door_views else 0.0
             if colours:
-                features[k, len(FEATURES) :] = np.mean(colours, axis=0)
+                one_way = np.mean([colour.features for colour in colours], axis=0)
+                features[k, len(FEATURES) : len(FEATURES) + ONE_WAY] = one_way
+            if len(colours) == 2:
+                features[k, len(FEATURES) + ONE_WAY :] = _two_way(*colours)
     return features
 
 
