@@ -99,7 +99,7 @@ def wdo_probes(
 #: ``AssembleSettings.annotated``: chosen on the validation floors with GT layouts
 ANNOTATED = {
     "evidence_per_place": True,
-    "evidence_offset": 0.7,
+    "evidence_offset": 0.8,
     "doubts_beside_a_confirmed_place": False,
 }
 

@@ -57,7 +57,7 @@ def test_a_room_in_another_rooms_free_floor_is_refuted():
     right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
     wrong = (0, 2, cv.pose(0.1, 0.0, 0.0))
     hypotheses = _hypotheses(pano_ids, [*right, wrong])
-    scores = np.array([0.8, 0.8, 0.99])
+    scores = np.array([0.9, 0.9, 0.99])
     result = assemble(pano_ids, hypotheses, scores, layouts)
     assert result.selected.tolist() == [True, True, False]
     _placed_right(result, truth, hypotheses, [0, 1, 2])
@@ -65,7 +65,7 @@ def test_a_room_in_another_rooms_free_floor_is_refuted():
 
 def test_a_cycle_of_agreeing_alignments_beats_a_stronger_lone_one():
     # Four rooms in a 2x2 block; every right alignment (four sides and both diagonals
-    # through the block's corner doors) scores 0.85. A wrong one, 0.95, puts d far away
+    # through the block's corner doors) scores 0.9. A wrong one, 0.97, puts d far away
     # (clear of every room, so the clash test alone cannot refute it). The cycles agree.
     pano_ids = ["a", "b", "c", "d"]
     truth = np.array(
@@ -76,7 +76,7 @@ def test_a_cycle_of_agreeing_alignments_beats_a_stronger_lone_one():
     right = [(i, j, cv.between(truth[i], truth[j])) for i, j in pairs]
     wrong = (0, 3, cv.pose(-9.0, 0.0, np.pi / 2))
     hypotheses = _hypotheses(pano_ids, [*right, wrong])
-    scores = np.array([0.85] * len(right) + [0.95])
+    scores = np.array([0.9] * len(right) + [0.97])
     result = assemble(pano_ids, hypotheses, scores, layouts)
     assert not result.selected[-1]
     assert result.selected[:-1].all()
@@ -102,7 +102,7 @@ def test_one_door_claimed_by_two_rooms():
         (0, 2, behind_door_2),  # right
     ]
     hypotheses = _hypotheses(pano_ids, edges)
-    scores = np.array([0.9, 0.75, 0.95, 0.8])
+    scores = np.array([0.95, 0.85, 0.97, 0.9])
     result = assemble(pano_ids, hypotheses, scores, layouts)
     assert len(result.groups) == 1
     # one room per door, whichever the scores preferred
@@ -205,10 +205,10 @@ def test_the_search_returns_the_best_arrangement_it_held():
 
 def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotated():
     # The same floor, the alignments from a to r through one door. Annotated, the door is
-    # one place and its best view (0.8) decides: r joins a. Predicted, every pano pair
+    # one place and its best view (0.9) decides: r joins a. Predicted, every pano pair
     # counts, and the two doubts (0.2) outweigh the confident view.
     pano_ids, truth, layouts, hypotheses = _three_views_of_a_room(doors=True)
-    scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
+    scores = np.array([0.95, 0.95, 0.95, 0.9, 0.2, 0.2])
     settings = AssembleSettings(complete=False)
     annotated = assemble(pano_ids, hypotheses, scores, layouts, settings)
     assert len(annotated.groups) == 1
@@ -219,13 +219,13 @@ def test_one_door_seen_from_several_panos_counts_once_where_layouts_are_annotate
 
 
 def test_a_place_every_view_doubts_counts_nothing_beside_a_confirmed_one():
-    # The same floor; a to r1 through the door (0.8), a to r2 and r3 through the archway
+    # The same floor; a to r1 through the door (0.9), a to r2 and r3 through the archway
     # beside it, which both views doubt (0.2): two places. Annotated, the door confirms
     # the join and the archway, seen badly, says nothing against it; counted against it,
     # the doubted place would outweigh the door.
     pano_ids, truth, layouts, hypotheses = _three_views_of_a_room(doors=True)
     hypotheses.wdo_a[4:] = hypotheses.wdo_b[4:] = 1
-    scores = np.array([0.95, 0.95, 0.95, 0.8, 0.2, 0.2])
+    scores = np.array([0.95, 0.95, 0.95, 0.9, 0.2, 0.2])
     settings = AssembleSettings(complete=False)
     result = assemble(pano_ids, hypotheses, scores, layouts, settings)
     assert len(result.groups) == 1
@@ -253,7 +253,7 @@ def _random_floor(seed: int, n: int = 12):
 
 
 def test_the_search_is_deterministic_on_any_machine(monkeypatch):
-    ids, hypotheses, scores, layouts = _random_floor(3)
+    ids, hypotheses, scores, layouts = _random_floor(5)
     settings = AssembleSettings(beam_evaluations=40)  # the budget runs out on this floor
     first = assemble(ids, hypotheses, scores, layouts, settings)
     assert first.evaluations >= 40 and first.greedy_after_s is None and not first.notes
@@ -297,7 +297,7 @@ def test_an_annotators_accept_is_merged_first_and_a_reject_never():
 
 def test_settings_change_the_objective():
     # A lone alignment the verifier doubts (0.4) is no evidence with the default offsets
-    # (0.5, or 0.7 for annotated layouts): the two panos stay apart unless the floor leaves them one place.
+    # (0.5, or 0.8 for annotated layouts): the two panos stay apart unless the floor leaves them one place.
     pano_ids = ["a", "b"]
     hypotheses = _hypotheses(pano_ids, [(0, 1, cv.pose(4.2, 0, 0)), (0, 1, cv.pose(0, 3.2, 0))])
     layouts = [_room(2.0, 1.5), _room(2.0, 1.5)]
