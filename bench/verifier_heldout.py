@@ -6,8 +6,9 @@ Reads the held-out split that ``python -m pipeline.training.dataset --config CON
 (every hypothesis of the config's validation tours, at the real class balance), scores it
 with onnxruntime through ``OnnxVerifier`` (the file's sha256 and input spec checked against
 its card; its geometry features taken by name from a cache that may hold more), and prints
-average precision, precision / recall / F1 at the card's threshold and the best recall anywhere on the curve at precision >= 0.90, overall, by layout source and by
-W/D/O type and rotation case; then the best recall at a few other precisions and, where the
+average precision, precision / recall / F1 at the card's threshold and the best recall
+anywhere on the curve at precision >= 0.90, overall, by layout source and by W/D/O type and
+rotation case; then the best recall at a few other precisions and, where the
 cache holds each sample's ``tolerance_share``, the recall of right hypotheses by how far
 their pose is from the truth. It reproduces the card's validation figures from the model
 file itself, so a card and its model cannot drift apart unnoticed.
