@@ -53,13 +53,7 @@ def truth_objective(assembler: Assembler, wTi: np.ndarray) -> dict:
     """The objective's terms with every pano at its true pose, and the constraints broken."""
     n, settings = len(wTi), assembler.settings
     p, q = np.nonzero(np.triu(assembler.has_pair, 1))
-    if settings.evidence_per_place:
-        rows = assembler.evidence.agreeing(p, q, cv.between(wTi[p], wTi[q]), settings)
-        evidence = assembler.evidence.by_place(
-            rows, wTi, settings.place_m, settings.doubts_beside_a_confirmed_place
-        )
-    else:
-        evidence = assembler.evidence.of(p, q, cv.between(wTi[p], wTi[q]), settings)
+    evidence = assembler.evidence.total(p, q, cv.between(wTi[p], wTi[q]), wTi, settings)
     doors = clashes = 0
     for a in range(n):
         for b in range(a + 1, n):

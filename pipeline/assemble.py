@@ -407,6 +407,17 @@ class _Evidence:
             places = places[places > 0]
         return float(places.sum())
 
+    def total(self, p, q, pTq, poses: np.ndarray, settings: AssembleSettings) -> float:
+        """The evidence of pairs (p[i], q[i]) at relative poses ``pTq``, every pano at
+        ``poses``: per place where ``settings.evidence_per_place``, else every agreeing
+        hypothesis's weight."""
+        if not settings.evidence_per_place:
+            return self.of(p, q, pTq, settings)
+        rows = self.agreeing(p, q, pTq, settings)
+        return self.by_place(
+            rows, poses, settings.place_m, settings.doubts_beside_a_confirmed_place
+        )
+
     def per_pair(self, p, q, pTq, settings: AssembleSettings) -> np.ndarray:
         """Total weight of the agreeing hypotheses of each pair (p[i], q[i])."""
         rows, pair = self._agreeing(p, q, pTq, settings)
@@ -618,15 +629,9 @@ class Assembler:
             if (support <= 0).any():
                 return None  # a pano standing in another's room with no view agreeing
         i, j = np.nonzero(self.has_pair[np.ix_(A, B)])
-        if self.settings.evidence_per_place:
-            poses = state.poses.copy()
-            poses[B] = moved
-            rows = self.evidence.agreeing(A[i], B[j], relative[i, j], self.settings)
-            evidence = self.evidence.by_place(
-                rows, poses, self.settings.place_m, self.settings.doubts_beside_a_confirmed_place
-            )
-        else:
-            evidence = self.evidence.of(A[i], B[j], relative[i, j], self.settings)
+        poses = state.poses.copy()
+        poses[B] = moved
+        evidence = self.evidence.total(A[i], B[j], relative[i, j], poses, self.settings)
         gain = evidence - self.settings.door_penalty * doors
         result = (gain, evidence, doors, B, moved)
         self._merge_cache[key] = result

@@ -204,19 +204,22 @@ def _warp_window(
 #: lightness), and of the sum of the two directions' signed median differences (lightness,
 #: and chroma as an a*b* vector), where both directions are seen; 0 otherwise, as
 #: ``door_view_both_seen`` says.
-DOOR_VIEW_COLOUR_FEATURES = (
+#: The one-direction features, averaged over the directions seen.
+ONE_WAY_FEATURES = (
     "door_view_chroma",
     "door_view_lightness",
     "door_view_exposure",
     "door_view_fill",
     "door_view_seen",
+)
+TWO_WAY_FEATURES = (
     "door_view_two_way_exposure",
     "door_view_two_way_lightness",
     "door_view_two_way_chroma",
     "door_view_both_seen",
 )
-#: The one-direction features, averaged over the directions seen.
-ONE_WAY = 5
+DOOR_VIEW_COLOUR_FEATURES = ONE_WAY_FEATURES + TWO_WAY_FEATURES
+ONE_WAY = len(ONE_WAY_FEATURES)
 
 
 @dataclass
