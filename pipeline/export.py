@@ -530,6 +530,7 @@ def build_report(
         "hypotheses": len(hypotheses),
         "hypotheses_by_type": {t: int((hypotheses.wdo_type == t).sum()) for t in cv.WDO_TYPES},
         "verified_edges": int((scored.scores >= scored.threshold).sum()),
+        "refuted_hypotheses": int(scored.refuted.sum()),
         "accepted_hypotheses": int(poses.accepted.sum()),
         "verification_hypotheses_per_second": round(len(hypotheses) / verify_seconds, 1)
         if verify_seconds

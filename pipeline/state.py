@@ -157,6 +157,14 @@ def _decode(tree: Any, array: Any) -> Any:
         obj = object.__new__(cls)
         for name, v in tree["v"].items():
             object.__setattr__(obj, name, _decode(v, array))
+        # a field added since it was written, with a default, reads as that default
+        for f in dataclasses.fields(cls):
+            if f.name in tree["v"]:
+                continue
+            if f.default_factory is not dataclasses.MISSING:
+                object.__setattr__(obj, f.name, f.default_factory())
+            elif f.default is not dataclasses.MISSING:
+                object.__setattr__(obj, f.name, f.default)
         return obj
     if "$model" in tree:
         return _known(tree["$model"]).model_validate(tree["v"])

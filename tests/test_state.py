@@ -103,6 +103,23 @@ def test_only_known_types_are_written_or_read(tmp_path):
         load_state(tmp_path / "evil.npz")
 
 
+def test_a_field_added_since_a_result_was_written_reads_as_its_default(workspace, tmp_path):
+    scored = workspace.load("verify")
+    path = tmp_path / "older.npz"
+    save_state(path, scored)
+    with zipfile.ZipFile(path) as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    document = json.loads(members["state.json"])
+    del document["value"]["v"]["refuted"]  # as written before the field was added
+    members["state.json"] = json.dumps(document).encode()
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, raw in members.items():
+            archive.writestr(name, raw)
+    older = load_state(path)
+    np.testing.assert_array_equal(older.scores, scored.scores)
+    assert older.refuted.dtype == bool and older.refuted.size == 0
+
+
 def test_other_files_are_refused_clearly(tmp_path):
     path = tmp_path / "v.npz"
     with zipfile.ZipFile(path, "w") as archive:

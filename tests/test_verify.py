@@ -262,3 +262,62 @@ def test_two_way_door_colours_cancel_each_cameras_exposure_and_balance():
     wrong_forward = _door_view_colour(_lab(tile * gain_a), _lab(carpet * gain_b), 300)
     wrong = _two_way(wrong_forward, backward)
     assert wrong[0] > 0.2 and wrong[1] > 0.3
+
+
+class _RecordingVerifier:
+    """Scores whatever it is given 0.9 and keeps how many it was given."""
+
+    name = "recording"
+    default_threshold = 0.5
+
+    def __init__(self):
+        self.given: list[int] = []
+
+    def score(self, hypotheses, tour, bevs, progress=None):
+        self.given.append(len(hypotheses))
+        return np.full(len(hypotheses), 0.9)
+
+
+def test_hypotheses_whose_rooms_clash_score_zero_without_the_verifier(tmp_path):
+    from pipeline.tour import load_tour
+    from pipeline.verifiers.oracle import OracleVerifier
+    from pipeline.verify import clashing, score_hypotheses
+    from tests.scenes import hypotheses_from_edges, two_room_scene, write_tour
+
+    rooms, panos = two_room_scene()  # room 1 [0, 4] x [0, 3], room 2 [4.12, 7.12] x [0, 3]
+    tour = load_tour(write_tour(tmp_path / "tour", rooms, panos), "gt")
+    a, b = (tour.pano_ids.index(pano.pano_id) for pano in panos[:2])
+    wTa, wTb = panos[0].wTi, panos[1].wTi
+
+    def room_2_moved(dx: float, dy: float, turn_deg: float = 0.0) -> np.ndarray:
+        """Room 2 turned about its centre, then moved: pano b's pose in a's frame."""
+        centre = cv.pose(5.62, 1.5, 0.0)
+        move = cv.compose(cv.pose(dx, dy, np.deg2rad(turn_deg)), cv.inverse(centre))
+        return cv.between(wTa, cv.compose(cv.compose(centre, move), wTb))
+
+    hypotheses = hypotheses_from_edges(
+        tour.pano_ids,
+        [
+            (a, b, cv.between(wTa, wTb)),  # the right one
+            (a, b, room_2_moved(-3.6, 0.8)),  # room 2 in room 1, a wall across its floor
+            (a, b, room_2_moved(-3.0, 1.0, 30.0)),  # turned, walls across each other's floor
+            # room 2 over room 1 but each wall within 0.5 m of the other room's, or outside
+            # it, over more than 70 % of its length: no clash (the test is for walls standing
+            # deep in a floor, not for overlap)
+            (a, b, room_2_moved(-2.5, 0.0)),
+        ],
+    )
+    clash = clashing(hypotheses, tour)
+    np.testing.assert_array_equal(clash, [False, True, True, False])
+
+    verifier = _RecordingVerifier()
+    scored = score_hypotheses(verifier, hypotheses, tour, bevs={})
+    assert verifier.given == [2]  # the verifier saw only the two others
+    np.testing.assert_array_equal(scored.refuted, clash)
+    np.testing.assert_array_equal(scored.scores, [0.9, 0.0, 0.0, 0.9])
+    np.testing.assert_array_equal(scored.labels, [True, False, False, False])
+
+    # The oracle knows the truth: it scores every hypothesis.
+    oracle = score_hypotheses(OracleVerifier(), hypotheses, tour, bevs={})
+    assert not oracle.refuted.any()
+    np.testing.assert_array_equal(oracle.scores, [1.0, 0.0, 0.0, 0.0])
