@@ -59,6 +59,8 @@ from pipeline.data import RoomLayout
 from pipeline.hypotheses import Hypotheses
 from pipeline.posegraph import (
     ACCEPT,
+    CLASH_DEPTH_M,
+    CLASH_SHARE,
     CLUSTER_ROTATION_RAD,
     CLUSTER_TRANSLATION_M,
     REJECT,
@@ -101,6 +103,7 @@ ANNOTATED = {
     "evidence_per_place": True,
     "evidence_offset": 0.8,
     "doubts_beside_a_confirmed_place": False,
+    "overlap_share": 0.1,
 }
 
 
@@ -132,6 +135,13 @@ class AssembleSettings:
     #: door conflicts counted once per place (within ``place_m`` in the merged floor), as a
     #: door seen from several panos is one door; False: once per pano pair
     doors_per_place: bool = False
+    #: the free-space constraint (``RoomShapes.clash``): a share of a pano's contour this
+    #: deep inside another's room refuses a merge
+    clash_depth_m: float = CLASH_DEPTH_M
+    clash_share: float = CLASH_SHARE
+    #: two panos' rooms that are not one room (IoU < ONE_ROOM_IOU) may overlap by at most
+    #: this share of the smaller one's area; 1: no limit beyond the clash test
+    overlap_share: float = 1.0
     cycle_lookahead: float = 0.5
     beam_width: int = 4
     merges_per_state: int = 3
@@ -541,7 +551,7 @@ class Assembler:
         order = np.lexsort((self.candidates, -static))
         self.candidates = self.candidates[order]
         self.candidate_forced = self.candidate_forced[order]
-        self.shapes = RoomShapes.of(layouts)
+        self.shapes = RoomShapes.of(layouts, settings.clash_depth_m, settings.clash_share)
         self.has_pair = np.zeros((n, n), dtype=bool)
         for p, q in self.evidence.pairs():
             self.has_pair[p, q] = self.has_pair[q, p] = True
@@ -561,10 +571,13 @@ class Assembler:
             cached = self._clash_cache[key] = self.shapes.clash(p, q, pTq)
         return cached
 
-    def _contact(self, p: int, q: int, pTq: np.ndarray, rounded: bytes) -> tuple[np.ndarray, bool]:
-        """(door conflicts, one room) of q at ``pTq`` in p's frame, which do not clash
-        (memoised like ``_clash``): the conflicting W/D/O's centres in p's frame, and
-        whether their rooms overlap with IoU >= ONE_ROOM_IOU."""
+    def _contact(
+        self, p: int, q: int, pTq: np.ndarray, rounded: bytes
+    ) -> tuple[np.ndarray, bool, float]:
+        """(door conflicts, one room, overlap) of q at ``pTq`` in p's frame, which do not
+        clash (memoised like ``_clash``): the conflicting W/D/O's centres in p's frame,
+        whether their rooms overlap with IoU >= ONE_ROOM_IOU, and their overlap's share of
+        the smaller room."""
         key = (p, q, rounded)
         cached = self._contact_cache.get(key)
         if cached is None:
@@ -574,7 +587,8 @@ class Assembler:
             inter = room_p.intersection(placed_q).area
             union = room_p.area + room_q.area - inter
             one_room = union > 0 and inter / union >= ONE_ROOM_IOU
-            cached = self._contact_cache[key] = (doors, one_room)
+            overlap = inter / max(min(room_p.area, room_q.area), 1e-9)
+            cached = self._contact_cache[key] = (doors, one_room, overlap)
         return cached
 
     def merge_gain(self, state: Arrangement, k: int) -> tuple | None:
@@ -612,9 +626,11 @@ class Assembler:
         for i, j, p, q, r in close:
             if cluster.forced and self._clash(p, q, relative[i, j], r):
                 continue  # an accepted merge keeps its clashes; they have no contact terms
-            at, one_room = self._contact(p, q, relative[i, j], r)
+            at, one_room, overlap = self._contact(p, q, relative[i, j], r)
             if one_room:
                 stacked.append((i, j))
+            elif overlap > self.settings.overlap_share and not cluster.forced:
+                return None  # two rooms laid across each other
             if len(at) and (self.settings.one_room_door_conflicts or not one_room):
                 conflicts.append(cv.transform_points(state.poses[p], at))
         conflicts = np.concatenate(conflicts)

@@ -63,6 +63,27 @@ def test_a_room_in_another_rooms_free_floor_is_refuted():
     _placed_right(result, truth, hypotheses, [0, 1, 2])
 
 
+def test_two_rooms_laid_across_each_other_are_refuted_where_layouts_are_annotated():
+    # Rooms a and b (4 x 3 m) side by side, c (3 x 3 m) beyond b. The best-scored
+    # hypothesis is wrong: it lays c over a's far end, 0.8 m deep. No wall stands deep in
+    # the other's floor over 30 % of its length (the clash test), but a quarter of c's
+    # floor is a's: annotated rooms do not overlap so.
+    pano_ids = ["a", "b", "c"]
+    truth = np.array([cv.pose(0, 0, 0), cv.pose(4.2, 0, 0), cv.pose(7.9, 0, 0)])
+    layouts = [_room(2.0, 1.5), _room(2.0, 1.5), _room(1.5, 1.5)]
+    right = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, cv.between(truth[1], truth[2]))]
+    wrong = (0, 2, cv.pose(-2.7, 0.0, 0.0))
+    hypotheses = _hypotheses(pano_ids, [*right, wrong])
+    scores = np.array([0.95, 0.95, 0.99])
+    result = assemble(pano_ids, hypotheses, scores, layouts)
+    assert result.selected.tolist() == [True, True, False]
+    _placed_right(result, truth, hypotheses, [0, 1, 2])
+    # without the overlap's limit the wrong one wins: the clash test alone lets it through
+    unlimited = AssembleSettings(annotated={**AssembleSettings().annotated, "overlap_share": 1.0})
+    result = assemble(pano_ids, hypotheses, scores, layouts, settings=unlimited)
+    assert result.selected.tolist() == [True, False, True]
+
+
 def test_a_cycle_of_agreeing_alignments_beats_a_stronger_lone_one():
     # Four rooms in a 2x2 block; every right alignment (four sides and both diagonals
     # through the block's corner doors) scores 0.9. A wrong one, 0.97, puts d far away
