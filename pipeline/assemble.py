@@ -136,7 +136,8 @@ class AssembleSettings:
     #: door seen from several panos is one door; False: once per pano pair
     doors_per_place: bool = False
     #: the free-space constraint (``RoomShapes.clash``): a share of a pano's contour this
-    #: deep inside another's room refuses a merge
+    #: deep inside another's room refuses a merge (the verify stage has already scored 0
+    #: the hypotheses that the shipped depth and share refute on their own)
     clash_depth_m: float = CLASH_DEPTH_M
     clash_share: float = CLASH_SHARE
     #: two panos' rooms that are not one room (IoU < ONE_ROOM_IOU) may overlap by at most

@@ -188,22 +188,23 @@ def _warp_window(
     return cv2.warpAffine(view, matrix, (w, h), flags=interpolation, borderValue=0)
 
 
-#: Colour agreement through a door or opening (``door_view_colour=True``): texture
-#: correlation misses the strongest cue, the other room's floor *material* (grey carpet
-#: seen through the door of a wood-floored room). Per direction, over the wedge's pixels
-#: that lie outside this pano's room and inside the other's: the median chroma distance
-#: (CIELAB a*b*, /100), the median lightness difference (/100), the |log| ratio of mean
-#: lightness (exposure differs per camera), the share of the wedge the other room fills,
-#: and whether the view was seen at all (the others are 0 when not).
-#:
-#: A real camera exposes and white-balances for its own room, so one direction's colours
-#: differ by the two cameras' gains even where the hypothesis is right. Seen both ways,
-#: the gains cancel: a's view of b's floor over b's own view of it, times b's view of a's
-#: floor over a's own, is 1 for a right hypothesis whatever each camera's gain. The
-#: ``door_view_two_way_*`` features are the size of that product's logarithm (mean
-#: lightness), and of the sum of the two directions' signed median differences (lightness,
-#: and chroma as an a*b* vector), where both directions are seen; 0 otherwise, as
-#: ``door_view_both_seen`` says.
+# Colour agreement through a door or opening (``door_view_colour=True``): texture
+# correlation misses the strongest cue, the other room's floor *material* (grey carpet
+# seen through the door of a wood-floored room). Per direction, over the wedge's pixels
+# that lie outside this pano's room and inside the other's: the median chroma distance
+# (CIELAB a*b*, /100), the median lightness difference (/100), the |log| ratio of mean
+# lightness (exposure differs per camera), the share of the wedge the other room fills,
+# and whether the view was seen at all (the others are 0 when not).
+#
+# A real camera exposes and white-balances for its own room, so one direction's colours
+# differ by the two cameras' gains even where the hypothesis is right. Seen both ways,
+# the gains cancel: a's view of b's floor over b's own view of it, times b's view of a's
+# floor over a's own, is 1 for a right hypothesis whatever each camera's gain. The
+# ``door_view_two_way_*`` features are the size of that product's logarithm (mean
+# lightness), and of the sum of the two directions' signed median differences (lightness,
+# and chroma as an a*b* vector), where both directions are seen; 0 otherwise, as
+# ``door_view_both_seen`` says.
+
 #: The one-direction features, averaged over the directions seen.
 ONE_WAY_FEATURES = (
     "door_view_chroma",
@@ -212,6 +213,7 @@ ONE_WAY_FEATURES = (
     "door_view_fill",
     "door_view_seen",
 )
+#: The two-way features, where both directions are seen.
 TWO_WAY_FEATURES = (
     "door_view_two_way_exposure",
     "door_view_two_way_lightness",
