@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from pipeline.synth.generate import (
@@ -52,7 +53,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--zind-like",
         action="store_true",
         help=f"a floor as hard as a real one: {ZIND_LIKE_ROOMS[0]}-{ZIND_LIKE_ROOMS[1]} rooms "
-        "drawn from the seed, closets and hallways, every interior door one width, twin rooms",
+        "drawn from the seed, closets and hallways, every interior door one width, twin rooms, "
+        "closets photographed from their doorway",
     )
     parser.add_argument(
         "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"
@@ -69,6 +71,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--corridors", action="store_true", help="hallways as narrow as real ones (1.1-1.45 m)"
+    )
+    parser.add_argument(
+        "--doorway-share",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="chance that a closet is photographed from its doorway, the camera outside it "
+        "(default 0; 0.5 with --zind-like)",
     )
     parser.add_argument(
         "--room-lighting",
@@ -111,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         built_ins=args.built_ins,
         corridors=args.corridors,
         room_lighting=args.room_lighting,
+        doorway_share=args.doorway_share or 0.0,
         layout_noise=args.layout_noise,
         preview=args.preview,
         labels=args.labels,
@@ -118,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.zind_like:
         options = zind_like(options, args.rooms)
+    if args.doorway_share is not None:
+        options = replace(options, doorway_share=args.doorway_share)
     try:
         result = generate_tour(args.out, options)
     except (ValueError, RuntimeError) as error:

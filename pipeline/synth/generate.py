@@ -35,6 +35,8 @@ class SynthOptions:
     corridors: bool = False  # hallways as narrow as real ones
     #: every room its own light level and colour, each pano exposed and balanced for its room
     room_lighting: bool = False
+    #: chance that a closet is photographed from its doorway, the camera outside it
+    doorway_share: float = 0.0
 
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
@@ -50,18 +52,21 @@ class SynthOptions:
             raise ValueError(f"door width: {self.door_width_m} m is outside 0.7-1.0 m")
         if not 0.0 <= self.twin_share <= 1.0:
             raise ValueError(f"twin share: {self.twin_share} is outside 0-1")
+        if not 0.0 <= self.doorway_share <= 1.0:
+            raise ValueError(f"doorway share: {self.doorway_share} is outside 0-1")
 
 
 #: ZInD-sized floors (``zind_like``): rooms per floor, and the door widths of real homes.
 ZIND_LIKE_ROOMS = (18, 25)
 ZIND_LIKE_DOOR_WIDTHS_M = (0.76, 0.81, 0.86, 0.91)
 ZIND_LIKE_TWIN_SHARE = 0.4
+ZIND_LIKE_DOORWAY_SHARE = 0.5
 
 
 def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
     """A copy of ``options`` as hard as a real home: 18-25 rooms (``rooms`` if given),
-    closets and hallways, every interior door one width, and twin rooms (cells cut
-    exactly in half), all drawn from the seed."""
+    closets and hallways, every interior door one width, twin rooms (cells cut exactly in
+    half), and closets photographed from their doorway, all drawn from the seed."""
     rng = np.random.default_rng([options.seed, 91])
     drawn_rooms = int(rng.integers(ZIND_LIKE_ROOMS[0], ZIND_LIKE_ROOMS[1] + 1))
     return replace(
@@ -69,6 +74,7 @@ def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
         rooms=rooms if rooms is not None else drawn_rooms,
         door_width_m=float(rng.choice(ZIND_LIKE_DOOR_WIDTHS_M)),
         twin_share=ZIND_LIKE_TWIN_SHARE,
+        doorway_share=ZIND_LIKE_DOORWAY_SHARE,
     )
 
 
@@ -101,6 +107,7 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
             options.twin_share,
             options.built_ins,
             options.corridors,
+            options.doorway_share,
         ),
     )
     truths = writer.pano_truths(home)

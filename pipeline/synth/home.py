@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import LineString, MultiPoint, Point, Polygon
 from shapely.geometry.polygon import orient
 from shapely.ops import unary_union
 
@@ -54,6 +54,10 @@ class GenOptions:
     #: hallways as narrow as real ones (1.1-1.45 m between the walls), the rest of a wide
     #: hallway cell joining a neighbour (``_corridors``)
     corridors: bool = False
+    #: chance that a closet is photographed from its doorway, as real closets and pantries
+    #: are: the camera stands from just inside the door to 0.8 m beyond it, outside the room
+    #: it photographs (``_doorway_camera``)
+    doorway_share: float = 0.0
 
 
 @dataclass
@@ -117,6 +121,9 @@ class PanoSpec:
     stem: str
     room: int
     wTi: np.ndarray  # (x, y, yaw) in the world
+    #: index of the door this pano photographs its room through, the camera standing in
+    #: the doorway or beyond it; None: the camera stands inside its room
+    doorway: int | None = None
 
 
 @dataclass
@@ -154,6 +161,22 @@ class Home:
         if shape.geom_type != "Polygon":  # never split a room; keep the largest part
             shape = max(shape.geoms, key=lambda g: g.area)
         return clean_ring(shape)
+
+    def pano_space(self, pano: int) -> Polygon:
+        """The floor a pano's camera stands on and sees: its room, or for a capture from a
+        doorway, its room, the door's passage and the room outside, as one polygon (world)."""
+        spec = self.panos[pano]
+        if spec.doorway is None:
+            return self.rooms[spec.room].shape
+        door = self.wdos[spec.doorway]
+        space = unary_union([self.rooms[k].shape for k in door.rooms] + [passage(door)])
+        # the pieces meet along the door's faces: close the seams
+        return Polygon(clean_ring(space.buffer(1e-4, join_style=2).buffer(-1e-4, join_style=2)))
+
+
+def passage(wdo: Wdo) -> Polygon:
+    """The floor of a door or opening between its two faces, through the wall."""
+    return MultiPoint(np.vstack(list(wdo.faces.values()))).convex_hull
 
 
 # ---------------------------------------------------------------- polygon helpers
@@ -799,11 +822,18 @@ def _panos(
     wdos: list[Wdo],
     boxes: list[Box],
     per_room: tuple[int, int],
+    doorway_share: float = 0.0,
 ) -> list[PanoSpec]:
     obstacles = [Polygon(b.corners).buffer(0.3) for b in boxes]
     obstacles += [LineString(w.leaf).buffer(0.3) for w in wdos if w.leaf is not None]
-    specs: list[tuple[int, np.ndarray]] = []
+    specs: list[tuple[int, np.ndarray, int | None]] = []
     for room in rooms:
+        # (no draw when doorway_share is 0, so other homes stay as they were)
+        if room.label == "closet" and doorway_share and rng.random() < doorway_share:
+            doorway = _doorway_camera(rng, room, rooms, wdos, boxes)
+            if doorway is not None:
+                specs.append((room.index, *doorway))
+                continue
         area = room.shape.area
         lo, hi = per_room
         n = int(np.clip(round(area / 14.0) + int(rng.integers(0, 2)), lo, hi))
@@ -826,14 +856,49 @@ def _panos(
                 continue
             chosen.append(p)
         for p in chosen:
-            specs.append((room.index, p))
+            specs.append((room.index, p, None))
     # capture order: room by room, as a photographer walks through the home
     out = []
-    for k, (room, p) in enumerate(specs):
+    for k, (room, p, doorway) in enumerate(specs):
         yaw = rng.uniform(-math.pi, math.pi)
         stem = f"floor_01_partial_room_{room + 1:02d}_pano_{k + 1}"
-        out.append(PanoSpec(stem, room, np.array([p[0], p[1], yaw])))
+        out.append(PanoSpec(stem, room, np.array([p[0], p[1], yaw]), doorway))
     return out
+
+
+def _doorway_camera(
+    rng: np.random.Generator, room: Room, rooms: list[Room], wdos: list[Wdo], boxes: list[Box]
+) -> tuple[np.ndarray, int] | None:
+    """(camera position, door index) for a pano of ``room`` taken from one of its doors: from
+    0.1 m inside the door to 0.8 m beyond it, in the passage or the room outside, clear of
+    walls and furniture. The door's own leaf, where it would stand within 0.6 m of the
+    camera and fill half the view, is taken off. None where no door leaves room for a
+    camera."""
+    doors = [
+        k
+        for k, w in enumerate(wdos)
+        if w.kind == "door" and not w.exterior and room.index in w.faces
+    ]
+    for k in rng.permutation(doors):
+        door = wdos[int(k)]
+        others = [LineString(w.leaf) for w in wdos if w.leaf is not None and w is not door]
+        furniture = unary_union([Polygon(b.corners) for b in boxes] + others).buffer(0.3)
+        a, b = door.faces[room.index]
+        width = float(np.linalg.norm(b - a))
+        along = (b - a) / width
+        outward = np.array([along[1], -along[0]])
+        centre = (a + b) / 2
+        if room.shape.contains(Point(*(centre + 0.05 * outward))):
+            outward = -outward
+        space = unary_union([rooms[j].shape for j in door.rooms] + [passage(door)])
+        clear = space.buffer(-0.15, join_style=2).difference(furniture)
+        for _ in range(30):
+            p = centre + outward * rng.uniform(-0.1, 0.8) + along * rng.uniform(-0.2, 0.2) * width
+            if clear.contains(Point(*p)):
+                if door.leaf is not None and LineString(door.leaf).distance(Point(*p)) < 0.6:
+                    door.leaf, door.leaf_room = None, None
+                return p, int(k)
+    return None
 
 
 def _groups(n: int, wdos: list[Wdo]) -> list[int]:
@@ -948,7 +1013,7 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
         if w.kind == "door" and not w.exterior:
             _door_leaf(rng, w, rooms)
     boxes = _boxes(rng, rooms, wdos, camera_height, options.furnished, options.built_ins)
-    panos = _panos(rng, rooms, wdos, boxes, options.panos_per_room)
+    panos = _panos(rng, rooms, wdos, boxes, options.panos_per_room, options.doorway_share)
     if any(not any(p.room == r.index for p in panos) for r in rooms):
         return None
     return Home(

@@ -47,6 +47,8 @@ INVENTED_WIDTH_M = {"door": (0.7, 1.0), "window": (0.6, 1.8), "opening": (1.2, 3
 
 def _opening_neighbourhood(truth: writer.PanoTruth, home: Home) -> np.ndarray | None:
     """The room merged with the rooms it opens onto (pano frame), or None without openings."""
+    if truth.space_polygon is not None:  # a capture from a doorway: it sees its own space
+        return None
     room = truth.room
     group = {room}
     for w in home.wdos:
@@ -116,7 +118,8 @@ def _noisy_boundary(
     theta = project.column_azimuths(W)
     merged = _opening_neighbourhood(truth, home)
     gross = rng.random() < P_GROSS * level
-    shape = _gross(rng, truth.polygon, merged) if gross else truth.polygon
+    seen, _ = truth.seen
+    shape = _gross(rng, seen, merged) if gross else seen
     distance = project.ray_distances(_distort_polygon(rng, shape, level), theta)
     # through the room's openings the floor often seems to run on into the next room
     if merged is not None:
@@ -135,7 +138,7 @@ def _noisy_boundary(
     exact = v * H - 0.5
     rows = exact + _smooth_noise(rng, W, JITTER_PX * level, 24) + rng.normal(0, 0.3 * level, W)
     rows = np.clip(rows, H / 2 + 1.0, H - 1.0)
-    clean = project.boundary_rows(truth.polygon, h, W, H)
+    clean = project.boundary_rows(seen, h, W, H)
     error = np.abs(rows - clean)
     uncertainty = (
         1.4 + 0.9 * rng.random() + 0.25 * np.minimum(error, 40.0) + np.abs(rng.normal(0, 0.3, W))
@@ -160,8 +163,9 @@ def _noisy_features(
     rng: np.random.Generator, truth: writer.PanoTruth, rows: np.ndarray, level: float
 ) -> dict[str, list[list[float]]]:
     detections: list[tuple[str, tuple[float, float]]] = []
-    for w in truth.wdos:
-        seen = project.visible_part(truth.polygon, w.start, w.end)
+    polygon, wdos = truth.seen
+    for w in wdos:
+        seen = project.visible_part(polygon, w.start, w.end)
         if seen is None:
             continue
         if rng.random() < P_MISS[w.kind] * level:

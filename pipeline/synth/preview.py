@@ -43,7 +43,8 @@ def draw_truth(
     out = image.copy()
     width = writer.HN_WIDTH
     theta = project.column_azimuths(width)
-    distance = project.ray_distances(truth.polygon, theta)
+    polygon, wdos = truth.seen
+    distance = project.ray_distances(polygon, theta)
     h = truth.camera_height_m
     floor_v = cv.elevation_to_row(-np.arctan2(h, distance))
     wall = np.stack([distance * np.cos(theta), distance * np.sin(theta)], axis=1)
@@ -54,14 +55,14 @@ def draw_truth(
     if prediction is not None:
         _polyline(out, prediction.rows, PREDICTED, 1)
     H, W = out.shape[:2]
-    for w in truth.wdos:
-        if not project.visible(truth.polygon, 0.5 * (w.start + w.end))[0]:
+    for w in wdos:
+        if not project.visible(polygon, 0.5 * (w.start + w.end))[0]:
             continue
         u0, u1 = project.wdo_extent(w.start, w.end)
         span = (u1 - u0) % 1.0
         us = (u0 + np.linspace(0, span, 32)) % 1.0
         points = np.stack([us, np.zeros(32)], axis=1)
-        d = project.ray_distances(truth.polygon, cv.column_to_azimuth(us))
+        d = project.ray_distances(polygon, cv.column_to_azimuth(us))
         for z in (w.bottom_m, w.top_m):
             v = cv.elevation_to_row(np.arctan2(z - h, d))
             points = np.stack([us * W, v * H], axis=1)

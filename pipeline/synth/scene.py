@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from shapely.geometry import Point
 
 from pipeline.synth.home import Home
 
@@ -110,8 +111,24 @@ class _Builder:
         )
 
 
+def camera_region(home: Home, pano: int) -> int:
+    """The region a pano's camera stands in: its room, or for a capture from a doorway, the
+    door's passage or the room beyond it (numbered as ``build_scene`` numbers them)."""
+    spec = home.panos[pano]
+    if spec.doorway is None:
+        return spec.room
+    camera = Point(*spec.wTi[:2])
+    door = home.wdos[spec.doorway]
+    for k in door.rooms:
+        if home.rooms[k].shape.contains(camera):
+            return k
+    passages = [k for k, w in enumerate(home.wdos) if not w.exterior]
+    return len(home.rooms) + passages.index(spec.doorway)
+
+
 def build_scene(home: Home, baseboard_m: np.ndarray, leaf_colour: tuple) -> Scene:
-    """Segments and regions of a home. Region k < len(rooms) is room k."""
+    """Segments and regions of a home. Region k < len(rooms) is room k, then one region per
+    interior door or opening (its passage), in the order of ``home.wdos``."""
     sb = _Builder()
     for room in home.rooms:
         z0, gradient = room.ceiling_plane

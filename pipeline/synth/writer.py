@@ -14,7 +14,7 @@ from shapely.geometry import LinearRing, Point, Polygon
 
 from pipeline import conventions as cv
 from pipeline.synth import project
-from pipeline.synth.home import Home
+from pipeline.synth.home import Home, clean_ring
 
 HN_WIDTH, HN_HEIGHT = 1024, 512
 ZIND_WDO_KEYS = {"door": "doors", "window": "windows", "opening": "openings"}
@@ -47,6 +47,19 @@ class PanoTruth:
     #: the room's walls where built-ins make ``polygon`` (the layout) differ: the ceiling
     #: meets these
     wall_polygon: np.ndarray | None = None
+    #: a capture from a doorway, the camera outside ``polygon``: the floor it stands on and
+    #: sees (its room, the door's passage and the room outside; ``Home.pano_space``) and the
+    #: W/D/O on that floor's walls. None for a camera inside its room.
+    space_polygon: np.ndarray | None = None
+    space_wdos: list[PanoWdo] | None = None
+
+    @property
+    def seen(self) -> tuple[np.ndarray, list[PanoWdo]]:
+        """The outline and the W/D/O around the camera, which a per-column (HorizonNet-style)
+        layout describes: the room's own, unless the camera stands outside it."""
+        if self.space_polygon is None or self.space_wdos is None:
+            return self.polygon, self.wdos
+        return self.space_polygon, self.space_wdos
 
     @property
     def ceiling_flat(self) -> bool:
@@ -65,9 +78,23 @@ def _onto_outline(outline: np.ndarray, face: np.ndarray) -> np.ndarray:
     return np.array([ring.interpolate(ring.project(Point(*end))).coords[0] for end in face])
 
 
+def _space(home: Home, pano: int) -> tuple[np.ndarray, list[PanoWdo]]:
+    """``PanoTruth.space_polygon`` and ``space_wdos`` of a capture from a doorway."""
+    spec = home.panos[pano]
+    iTw = cv.inverse(spec.wTi)
+    door = home.wdos[spec.doorway]
+    wdos = []
+    for room in door.rooms:
+        for w, face in home.room_wdos(room):
+            if w is not door:
+                a, b = cv.transform_points(iTw, face)
+                wdos.append(PanoWdo(w.kind, a, b, w.bottom_m, w.top_m))
+    return cv.transform_points(iTw, clean_ring(home.pano_space(pano))), wdos
+
+
 def pano_truths(home: Home) -> list[PanoTruth]:
     out = []
-    for spec in home.panos:
+    for k, spec in enumerate(home.panos):
         iTw = cv.inverse(spec.wTi)
         room = home.rooms[spec.room]
         outline = home.layout_polygon(spec.room)
@@ -93,6 +120,7 @@ def pano_truths(home: Home) -> list[PanoTruth]:
                 float(z0 + gradient @ spec.wTi[:2]),
                 rotation.T @ gradient,
                 None if outline is room.polygon else cv.transform_points(iTw, room.polygon),
+                *((None, None) if spec.doorway is None else _space(home, k)),
             )
         )
     return out
@@ -159,13 +187,14 @@ class Prediction:
 def exact_prediction(truth: PanoTruth) -> Prediction:
     """The ground truth projected, in the HorizonNet format (no layout noise)."""
     h = truth.camera_height_m
-    rows = project.boundary_rows(truth.polygon, h, HN_WIDTH, HN_HEIGHT)
+    polygon, wdos = truth.seen
+    rows = project.boundary_rows(polygon, h, HN_WIDTH, HN_HEIGHT)
     features: dict[str, list[list[float]]] = {"window": [], "door": [], "opening": []}
-    for w in truth.wdos:
-        seen = project.visible_part(truth.polygon, w.start, w.end)
+    for w in wdos:
+        seen = project.visible_part(polygon, w.start, w.end)
         if seen is not None:
             features[w.kind].append(list(project.wdo_extent(*seen)))
-    return Prediction(rows, np.full(HN_WIDTH, 1.0), project.corners_uv(truth.polygon, h), features)
+    return Prediction(rows, np.full(HN_WIDTH, 1.0), project.corners_uv(polygon, h), features)
 
 
 def horizon_net_json(prediction: Prediction) -> dict:

@@ -51,6 +51,8 @@ class VerifierData(_Strict):
     room_lighting: bool = False
     #: the share of tours lit so, each tour drawn by its seed (where room_lighting is false)
     room_lighting_share: float = Field(0.0, ge=0, le=1)
+    #: chance that a closet is photographed from its doorway, the camera outside it
+    doorway_share: float = Field(0.0, ge=0, le=1)
 
 
 class GeometryInput(_Strict):

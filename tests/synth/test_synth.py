@@ -16,7 +16,7 @@ from pipeline.cli import main as synth_main
 from pipeline.synth import project, render, writer
 from pipeline.synth.generate import SynthOptions, generate_tour
 from pipeline.synth.home import GenOptions, _min_width, generate_home
-from pipeline.synth.scene import build_scene
+from pipeline.synth.scene import build_scene, camera_region
 from pipeline.tour import load_tour
 
 SEEDS = range(12)
@@ -423,3 +423,58 @@ def test_cli_room_lighting_changes_the_photos_and_nothing_else(tmp_path):
     assert all(
         (shared / "panos" / n).read_bytes() != (own / "panos" / n).read_bytes() for n in photos
     )
+
+
+def test_closets_photographed_from_their_doorway_show_the_floor_around_the_camera():
+    """A closet taken from its doorway, as real closets are: the camera stands at one of its
+    doors, from just inside to 0.8 m beyond; ZInD's layout stays the closet, while the
+    render and the HorizonNet-format truth show the floor the camera stands on."""
+    outside = 0
+    for seed in range(6):
+        home = generate_home(seed, GenOptions(rooms=10, doorway_share=1.0))
+        truths = writer.pano_truths(home)
+        style = render.make_style(home)
+        scene = build_scene(home, style.baseboard_m, style.leaf_colour)
+        for k, spec in enumerate(home.panos):
+            if spec.doorway is None:
+                continue
+            room, door = home.rooms[spec.room], home.wdos[spec.doorway]
+            assert room.label == "closet" and door.kind == "door" and spec.room in door.rooms
+            camera = Point(*spec.wTi[:2])
+            assert LineString(door.faces[spec.room]).distance(camera) <= 0.8 + 1e-9
+            assert not room.shape.buffer(-0.1 - 1e-9).contains(camera)
+            outside += not room.shape.contains(camera)
+            assert home.pano_space(k).buffer(-0.1).contains(camera)
+            truth = truths[k]
+            world = cv.transform_points(spec.wTi, truth.polygon)
+            assert _cyclic_equal(world, room.polygon, 1e-9)  # the layout is the closet's
+            seen, wdos = truth.seen
+            assert Polygon(seen).contains(Point(0, 0))
+            # the door the camera stands in is no longer on a wall; the closet's layout keeps it
+            assert len(wdos) == sum(len(home.room_wdos(j)) for j in door.rooms) - 2
+            assert "door" in {w.kind for w in truth.wdos}
+            hits = render.trace(
+                scene, spec.wTi, home.camera_height_m, camera_region(home, k), 1024, 512
+            )
+            regions = {*door.rooms, camera_region(home, k)}
+            floor = (hits.kind == render.FLOOR) & np.isin(hits.index, list(regions))
+            first = np.argmax(~floor[::-1], axis=0)
+            detected = 512 - first - 0.5
+            expected = project.boundary_rows(seen, home.camera_height_m, 1024, 512)
+            assert np.median(np.abs(detected - expected)) <= 1.0
+            assert np.isfinite(writer.exact_prediction(truth).rows).all()
+    assert outside >= 3
+
+
+def test_cli_doorway_captures_load_with_either_layout_source(tmp_path):
+    out = tmp_path / "t"
+    argv = ["synth", "--seed", "1", "--rooms", "10", "--size", "512x256", "--out", str(out)]
+    assert synth_main([*argv, "--doorway-share", "1", "--layout-noise"]) == 0
+    home = generate_home(1, GenOptions(rooms=10, doorway_share=1.0))
+    stems = [spec.stem for spec in home.panos if spec.doorway is not None]
+    assert stems
+    gt, noisy = load_tour(out, layouts="gt"), load_tour(out, layouts="horizon_net")
+    for stem in stems:  # the closet; the floor around the camera, larger than the closet
+        closet = Polygon(gt.layouts[stem].polygon)
+        assert not closet.buffer(-0.1).contains(Point(0, 0))
+        assert Polygon(noisy.layouts[stem].polygon).buffer(0).area > closet.area
