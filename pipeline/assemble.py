@@ -112,7 +112,7 @@ class AssembleSettings:
     """The search and objective settings, chosen on synthetic validation floors
     (``bench/floor_assembly.py --split val``)."""
 
-    evidence_offset: float = 0.5
+    evidence_offset: float = 0.7
     #: "linear": w(s) = s - offset; "logit": the log-odds of s over those of the offset,
     #: divided by 4 and clipped to [-1, 1]
     evidence_kind: str = "logit"

@@ -68,8 +68,8 @@ def test_scores_right_alignments_high_and_wrong_ones_low(verifier, tmp_path):
     # Ranking: the chance that a right alignment outscores a wrong one (0.5 at random).
     auc = (scores[labels][:, None] > scores[~labels][None, :]).mean()
     # A random scorer accepts right and wrong alike: recall == false positive rate.
-    # Shipped model (v14) on this tour: recall 0.82, false positive rate 0.000, AUC 0.994
-    # (v4 gave 0.82 / 0.000 / 0.997, v1 0.50 / 0.000 / 0.976).
+    # Shipped model (v15) on this tour: recall 0.86, false positive rate 0.011, AUC 0.997
+    # (v14 gave 0.82 / 0.000 / 0.994, v4 0.82 / 0.000 / 0.997, v1 0.50 / 0.000 / 0.976).
     assert recall >= 0.6, (recall, false_positive_rate)
     assert false_positive_rate <= 0.03, (recall, false_positive_rate)
     assert auc >= 0.9, auc
