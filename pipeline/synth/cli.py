@@ -121,7 +121,6 @@ def run(args: argparse.Namespace) -> int:
         built_ins=args.built_ins,
         corridors=args.corridors,
         room_lighting=args.room_lighting,
-        doorway_share=args.doorway_share or 0.0,
         layout_noise=args.layout_noise,
         preview=args.preview,
         labels=args.labels,

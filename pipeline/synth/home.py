@@ -168,15 +168,16 @@ class Home:
         spec = self.panos[pano]
         if spec.doorway is None:
             return self.rooms[spec.room].shape
-        door = self.wdos[spec.doorway]
-        space = unary_union([self.rooms[k].shape for k in door.rooms] + [passage(door)])
+        space = door_space(self.rooms, self.wdos[spec.doorway])
         # the pieces meet along the door's faces: close the seams
         return Polygon(clean_ring(space.buffer(1e-4, join_style=2).buffer(-1e-4, join_style=2)))
 
 
-def passage(wdo: Wdo) -> Polygon:
-    """The floor of a door or opening between its two faces, through the wall."""
-    return MultiPoint(np.vstack(list(wdo.faces.values()))).convex_hull
+def door_space(rooms: list[Room], door: Wdo):
+    """The floor of the two rooms of an interior door and of the passage between them (a
+    shapely geometry; the pieces touch along the door's faces)."""
+    passage = MultiPoint(np.vstack(list(door.faces.values()))).convex_hull
+    return unary_union([rooms[k].shape for k in door.rooms] + [passage])
 
 
 # ---------------------------------------------------------------- polygon helpers
@@ -890,8 +891,7 @@ def _doorway_camera(
         centre = (a + b) / 2
         if room.shape.contains(Point(*(centre + 0.05 * outward))):
             outward = -outward
-        space = unary_union([rooms[j].shape for j in door.rooms] + [passage(door)])
-        clear = space.buffer(-0.15, join_style=2).difference(furniture)
+        clear = door_space(rooms, door).buffer(-0.15, join_style=2).difference(furniture)
         for _ in range(30):
             p = centre + outward * rng.uniform(-0.1, 0.8) + along * rng.uniform(-0.2, 0.2) * width
             if clear.contains(Point(*p)):

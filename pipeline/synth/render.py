@@ -765,8 +765,8 @@ def render_pano(
 ) -> Render:
     spec = home.panos[pano_index]
     rng = np.random.default_rng([home.seed, 1000 + pano_index])
-    region = sc.camera_region(home, pano_index)
-    hits = trace(scene, spec.wTi, home.camera_height_m, region, options.width, options.height)
+    start = sc.camera_region(home, pano_index)
+    hits = trace(scene, spec.wTi, home.camera_height_m, start, options.width, options.height)
     radiance, region = shade(
         home, scene, style, hits, spec.wTi, home.camera_height_m, options.height
     )
