@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from shapely.geometry import LineString, MultiPoint, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 from shapely.ops import unary_union
 
@@ -173,7 +174,7 @@ class Home:
         return Polygon(clean_ring(space.buffer(1e-4, join_style=2).buffer(-1e-4, join_style=2)))
 
 
-def door_space(rooms: list[Room], door: Wdo):
+def door_space(rooms: list[Room], door: Wdo) -> BaseGeometry:
     """The floor of the two rooms of an interior door and of the passage between them (a
     shapely geometry; the pieces touch along the door's faces)."""
     passage = MultiPoint(np.vstack(list(door.faces.values()))).convex_hull
