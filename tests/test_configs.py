@@ -44,6 +44,7 @@ def test_a_bad_config_is_refused_naming_the_field(tmp_path: Path) -> None:
 
 
 def test_zind_like_training_tours_are_drawn_as_hard_as_real_homes() -> None:
+    from pipeline.synth.generate import ZIND_LIKE_ROOMS
     from pipeline.training.dataset import synth_options, tour_seeds
 
     data = load_config(Path(__file__).resolve().parents[1] / "configs" / "verifier_zind_like.json")[
@@ -53,5 +54,6 @@ def test_zind_like_training_tours_are_drawn_as_hard_as_real_homes() -> None:
     extra = list(range(720000, 720040))
     assert seeds["train"][-len(extra) :] == extra and not set(seeds["val"]) & set(extra)
     hard, usual = synth_options(extra[0], data), synth_options(seeds["train"][0], data)
-    assert hard.rooms >= 18 and hard.twin_share > 0 and hard.door_width_m is not None
+    assert hard.rooms >= ZIND_LIKE_ROOMS[0] and hard.twin_share > 0 and hard.small_closet_share > 0
+    assert hard.door_width_m is not None
     assert usual.rooms <= 10 and usual.twin_share == 0 and usual.door_width_m is None

@@ -47,14 +47,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--rooms",
         type=int,
         default=None,
-        help=f"rooms on the floor (2..{MAX_ROOMS}; default 6, or drawn with --zind-like)",
+        help=f"rooms on the floor (2..{MAX_ROOMS}; default 6, or drawn with --zind-like), "
+        "before any small closets are carved from them",
     )
     parser.add_argument(
         "--zind-like",
         action="store_true",
         help=f"a floor as hard as a real one: {ZIND_LIKE_ROOMS[0]}-{ZIND_LIKE_ROOMS[1]} rooms "
-        "drawn from the seed, closets and hallways, every interior door one width, twin rooms, "
-        "closets photographed from their doorway",
+        "drawn from the seed, reach-in closets and pantries carved from them, closets and "
+        "hallways, every interior door one width, twin rooms, closets photographed from "
+        "their doorway",
     )
     parser.add_argument(
         "--panos-per-room", type=_range, default=(1, 3), metavar="MIN-MAX", help="default 1-3"
@@ -79,6 +81,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="SHARE",
         help="chance that a closet is photographed from its doorway, the camera outside it "
         "(default 0; 0.5 with --zind-like)",
+    )
+    parser.add_argument(
+        "--small-closets",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="chance that a bedroom or kitchen has a reach-in closet or pantry of 0.5-2 m² "
+        "carved from a corner, photographed from its doorway (default 0; 0.5 with --zind-like)",
     )
     parser.add_argument(
         "--room-lighting",
@@ -130,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
         options = zind_like(options, args.rooms)
     if args.doorway_share is not None:
         options = replace(options, doorway_share=args.doorway_share)
+    if args.small_closets is not None:
+        options = replace(options, small_closet_share=args.small_closets)
     try:
         result = generate_tour(args.out, options)
     except (ValueError, RuntimeError) as error:

@@ -37,6 +37,9 @@ class SynthOptions:
     room_lighting: bool = False
     #: chance that a closet is photographed from its doorway, the camera outside it
     doorway_share: float = 0.0
+    #: chance that a bedroom or kitchen has a closet or pantry as small as real ones, carved
+    #: from a corner and photographed from its doorway
+    small_closet_share: float = 0.0
 
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
@@ -54,19 +57,24 @@ class SynthOptions:
             raise ValueError(f"twin share: {self.twin_share} is outside 0-1")
         if not 0.0 <= self.doorway_share <= 1.0:
             raise ValueError(f"doorway share: {self.doorway_share} is outside 0-1")
+        if not 0.0 <= self.small_closet_share <= 1.0:
+            raise ValueError(f"small closet share: {self.small_closet_share} is outside 0-1")
 
 
-#: ZInD-sized floors (``zind_like``): rooms per floor, and the door widths of real homes.
-ZIND_LIKE_ROOMS = (18, 25)
+#: ZInD-sized floors (``zind_like``): rooms per floor before the reach-in closets are carved
+#: (they add about 2-5: 17-26 rooms and 23-38 panos in all), and the door widths of real homes.
+ZIND_LIKE_ROOMS = (15, 21)
 ZIND_LIKE_DOOR_WIDTHS_M = (0.76, 0.81, 0.86, 0.91)
 ZIND_LIKE_TWIN_SHARE = 0.4
 ZIND_LIKE_DOORWAY_SHARE = 0.5
+ZIND_LIKE_SMALL_CLOSET_SHARE = 0.5
 
 
 def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
-    """A copy of ``options`` as hard as a real home: 18-25 rooms (``rooms`` if given),
+    """A copy of ``options`` as hard as a real home: 15-21 rooms (``rooms`` if given),
     closets and hallways, every interior door one width, twin rooms (cells cut exactly in
-    half), and closets photographed from their doorway, all drawn from the seed."""
+    half), closets photographed from their doorway and reach-in closets and pantries as
+    small as real ones, all drawn from the seed."""
     rng = np.random.default_rng([options.seed, 91])
     drawn_rooms = int(rng.integers(ZIND_LIKE_ROOMS[0], ZIND_LIKE_ROOMS[1] + 1))
     return replace(
@@ -75,6 +83,7 @@ def zind_like(options: SynthOptions, rooms: int | None = None) -> SynthOptions:
         door_width_m=float(rng.choice(ZIND_LIKE_DOOR_WIDTHS_M)),
         twin_share=ZIND_LIKE_TWIN_SHARE,
         doorway_share=ZIND_LIKE_DOORWAY_SHARE,
+        small_closet_share=ZIND_LIKE_SMALL_CLOSET_SHARE,
     )
 
 
@@ -108,6 +117,7 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
             options.built_ins,
             options.corridors,
             options.doorway_share,
+            options.small_closet_share,
         ),
     )
     truths = writer.pano_truths(home)

@@ -59,6 +59,10 @@ class GenOptions:
     #: are: the camera stands from just inside the door to 0.8 m beyond it, outside the room
     #: it photographs (``_doorway_camera``)
     doorway_share: float = 0.0
+    #: chance that a bedroom or kitchen has a closet or pantry as small as real ones (about
+    #: 0.5-2 m² of floor) carved from one of its corners (``_small_closets``); too narrow to
+    #: stand a camera in, each is photographed from its doorway
+    small_closet_share: float = 0.0
 
 
 @dataclass
@@ -420,6 +424,54 @@ def _corridors(
                 "closet" if rest.area < 3.5 else "bathroom" if rest.area < 6.5 else "bedroom"
             )
     return cells, labels
+
+
+def _small_closets(
+    rng: np.random.Generator, cells: list[Polygon], labels: list[str], share: float
+) -> tuple[list[Polygon], list[str]]:
+    """With chance ``share``, each bedroom or kitchen cell gives up a right-angled corner to
+    a closet 1.4-2.3 m by 0.75-1.1 m between wall centrelines, as reach-in closets and
+    pantries are; the room left must stay at least ``MIN_CELL_WIDTH_M`` wide."""
+    cells, labels = list(cells), list(labels)
+    for k in range(len(cells)):
+        if labels[k] not in ("bedroom", "kitchen") or rng.random() >= share:
+            continue
+        ring = clean_ring(cells[k])
+        long_side, short_side = rng.uniform(1.4, 2.3), rng.uniform(0.75, 1.1)
+        for v in rng.permutation(len(ring)):
+            corner = ring[v]
+            to_next, to_prev = ring[(v + 1) % len(ring)] - corner, ring[v - 1] - corner
+            next_m, prev_m = float(np.linalg.norm(to_next)), float(np.linalg.norm(to_prev))
+            u, w = to_next / next_m, to_prev / prev_m
+            # a convex right angle of the counter-clockwise ring
+            if abs(float(u @ w)) > 1e-6 or u[0] * w[1] - u[1] * w[0] <= 0:
+                continue
+            along_u, along_w = (
+                (long_side, short_side) if rng.random() < 0.5 else (short_side, long_side)
+            )
+            if next_m - along_u < MIN_CELL_WIDTH_M or prev_m - along_w < MIN_CELL_WIDTH_M:
+                continue
+            closet = Polygon(
+                [
+                    corner,
+                    corner + u * along_u,
+                    corner + u * along_u + w * along_w,
+                    corner + w * along_w,
+                ]
+            )
+            rest = cells[k].difference(closet)
+            if rest.geom_type != "Polygon" or rest.area < 7.0:
+                continue
+            cells[k] = Polygon(clean_ring(rest))
+            cells.append(closet)
+            labels.append("closet")
+            break
+    return cells, labels
+
+
+def _needs_doorway_camera(room: Room) -> bool:
+    """Too narrow to stand a camera in with ``PANO_WALL_CLEARANCE_M`` to every wall."""
+    return _min_width(room.shape) < 2 * PANO_WALL_CLEARANCE_M + 0.3
 
 
 def _floor_material(rng: np.random.Generator, label: str) -> str:
@@ -830,12 +882,15 @@ def _panos(
     obstacles += [LineString(w.leaf).buffer(0.3) for w in wdos if w.leaf is not None]
     specs: list[tuple[int, np.ndarray, int | None]] = []
     for room in rooms:
+        narrow = _needs_doorway_camera(room)
         # (no draw when doorway_share is 0, so other homes stay as they were)
-        if room.label == "closet" and doorway_share and rng.random() < doorway_share:
+        if room.label == "closet" and (narrow or (doorway_share and rng.random() < doorway_share)):
             doorway = _doorway_camera(rng, room, rooms, wdos, boxes)
             if doorway is not None:
                 specs.append((room.index, *doorway))
                 continue
+        if narrow:
+            continue  # no pano: the caller draws another home
         area = room.shape.area
         lo, hi = per_room
         n = int(np.clip(round(area / 14.0) + int(rng.integers(0, 2)), lo, hi))
@@ -966,6 +1021,8 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
     labels = _labels(rng, cells)
     if options.corridors:
         cells, labels = _corridors(rng, cells, labels)
+    if options.small_closet_share:
+        cells, labels = _small_closets(rng, cells, labels, options.small_closet_share)
     if rng.random() < 0.35:
         choices = [
             k for k, lab in enumerate(labels) if lab in ("living room", "bedroom", "dining room")
@@ -984,7 +1041,10 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
     rooms: list[Room] = []
     for k, (cell, label) in enumerate(zip(cells, labels, strict=True)):
         inset = cell.buffer(-thickness / 2, join_style=2, mitre_limit=10.0)
-        if inset.geom_type != "Polygon" or _min_width(inset) < 2 * PANO_WALL_CLEARANCE_M + 0.3:
+        # only a closet, photographed from its doorway, may be too narrow to stand a camera in
+        narrow_ok = label == "closet" and options.small_closet_share > 0
+        least = 0.4 if narrow_ok else 2 * PANO_WALL_CLEARANCE_M + 0.3
+        if inset.geom_type != "Polygon" or _min_width(inset) < least:
             return None
         ceiling = base_ceiling
         if label == "garage":

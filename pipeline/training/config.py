@@ -53,6 +53,8 @@ class VerifierData(_Strict):
     room_lighting_share: float = Field(0.0, ge=0, le=1)
     #: chance that a closet is photographed from its doorway, the camera outside it
     doorway_share: float = Field(0.0, ge=0, le=1)
+    #: chance that a bedroom or kitchen has a reach-in closet or pantry as small as real ones
+    small_closet_share: float = Field(0.0, ge=0, le=1)
 
 
 class GeometryInput(_Strict):

@@ -97,6 +97,7 @@ def synth_options(seed: int, data: dict):
         room_lighting=bool(data.get("room_lighting", False))
         or bool(rng.random() < float(data.get("room_lighting_share", 0.0))),
         doorway_share=float(data.get("doorway_share", 0.0)),
+        small_closet_share=float(data.get("small_closet_share", 0.0)),
     )
     # ``zind_like_train`` tours: every other setting of the recipe, floors as hard as real homes
     return zind_like(options) if seed in _seed_range(data, "zind_like_train") else options

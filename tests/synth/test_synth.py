@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import unary_union
 
 from pipeline import conventions as cv
 from pipeline.cli import main as synth_main
@@ -478,3 +479,26 @@ def test_cli_doorway_captures_load_with_either_layout_source(tmp_path):
         closet = Polygon(gt.layouts[stem].polygon)
         assert not closet.buffer(-0.1).contains(Point(0, 0))
         assert Polygon(noisy.layouts[stem].polygon).buffer(0).area > closet.area
+
+
+def test_small_closets_are_carved_from_rooms_and_photographed_from_their_doorway():
+    """Reach-in closets and pantries of real size: too narrow to stand a camera in, each is
+    taken from its one door; the rooms they were carved from still tile the floor."""
+    small = 0
+    for seed in range(4):
+        home = generate_home(seed, GenOptions(rooms=8, small_closet_share=1.0))
+        cells = [room.cell for room in home.rooms]
+        assert sum(c.area for c in cells) == pytest.approx(unary_union(cells).area)
+        for room in home.rooms:
+            if room.label != "closet" or room.shape.area >= 2.2:
+                continue
+            small += 1
+            assert room.shape.area >= 0.3
+            (door,) = [w for w in home.wdos if room.index in w.faces]
+            assert door.kind == "door" and not door.exterior
+            panos = [p for p in home.panos if p.room == room.index]
+            assert panos and all(p.doorway is not None for p in panos)
+            assert not room.shape.contains(Point(*panos[0].wTi[:2])) or (
+                LineString(door.faces[room.index]).distance(Point(*panos[0].wTi[:2])) <= 0.1
+            )
+    assert small >= 4
