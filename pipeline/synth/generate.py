@@ -41,6 +41,20 @@ class SynthOptions:
     #: from a corner and photographed from its doorway
     small_closet_share: float = 0.0
 
+    def home_options(self) -> GenOptions:
+        """The options of the home itself, without those of its rendering and files."""
+        return GenOptions(
+            self.rooms,
+            self.panos_per_room,
+            self.furnished,
+            self.door_width_m,
+            self.twin_share,
+            self.built_ins,
+            self.corridors,
+            self.doorway_share,
+            self.small_closet_share,
+        )
+
     def check(self) -> None:
         if not 2 <= self.rooms <= MAX_ROOMS:  # a tour needs two panos and a door between them
             raise ValueError(f"rooms: {self.rooms} is outside 2..{MAX_ROOMS}")
@@ -106,20 +120,7 @@ def generate_tour(out_dir: Path | str, options: SynthOptions) -> SynthResult:
     cv2.setNumThreads(1)
     start = time.perf_counter()
     out_dir = Path(out_dir)
-    home = generate_home(
-        options.seed,
-        GenOptions(
-            options.rooms,
-            options.panos_per_room,
-            options.furnished,
-            options.door_width_m,
-            options.twin_share,
-            options.built_ins,
-            options.corridors,
-            options.doorway_share,
-            options.small_closet_share,
-        ),
-    )
+    home = generate_home(options.seed, options.home_options())
     truths = writer.pano_truths(home)
     result = SynthResult(home, truths, out_dir)
 
