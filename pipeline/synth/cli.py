@@ -87,7 +87,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="SHARE",
-        help="chance that a bedroom or kitchen has a reach-in closet or pantry of 0.5-2 m² "
+        help="chance that a bedroom or kitchen has a reach-in closet or pantry of 0.7-2.2 m² "
         "carved from a corner, photographed from its doorway (default 0; 0.5 with --zind-like)",
     )
     parser.add_argument(

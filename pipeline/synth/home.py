@@ -35,6 +35,8 @@ FLOOR_MATERIALS = ("wood", "tile", "carpet", "concrete")
 
 MIN_CELL_WIDTH_M = 1.6
 PANO_WALL_CLEARANCE_M = 0.4
+#: a room narrower than this has no room for a camera inside it
+MIN_CAMERA_ROOM_WIDTH_M = 2 * PANO_WALL_CLEARANCE_M + 0.3
 #: boxes stand this far in front of their wall
 BUILT_IN_WALL_GAP_M = 0.03
 
@@ -60,7 +62,7 @@ class GenOptions:
     #: it photographs (``_doorway_camera``)
     doorway_share: float = 0.0
     #: chance that a bedroom or kitchen has a closet or pantry as small as real ones (about
-    #: 0.5-2 m² of floor) carved from one of its corners (``_small_closets``); too narrow to
+    #: 0.7-2.2 m² of floor) carved from one of its corners (``_small_closets``); too narrow to
     #: stand a camera in, each is photographed from its doorway
     small_closet_share: float = 0.0
 
@@ -471,7 +473,7 @@ def _small_closets(
 
 def _needs_doorway_camera(room: Room) -> bool:
     """Too narrow to stand a camera in with ``PANO_WALL_CLEARANCE_M`` to every wall."""
-    return _min_width(room.shape) < 2 * PANO_WALL_CLEARANCE_M + 0.3
+    return _min_width(room.shape) < MIN_CAMERA_ROOM_WIDTH_M
 
 
 def _floor_material(rng: np.random.Generator, label: str) -> str:
@@ -1043,7 +1045,7 @@ def _try_home(rng: np.random.Generator, seed: int, options: GenOptions) -> Home 
         inset = cell.buffer(-thickness / 2, join_style=2, mitre_limit=10.0)
         # only a closet, photographed from its doorway, may be too narrow to stand a camera in
         narrow_ok = label == "closet" and options.small_closet_share > 0
-        least = 0.4 if narrow_ok else 2 * PANO_WALL_CLEARANCE_M + 0.3
+        least = 0.4 if narrow_ok else MIN_CAMERA_ROOM_WIDTH_M
         if inset.geom_type != "Polygon" or _min_width(inset) < least:
             return None
         ceiling = base_ceiling
