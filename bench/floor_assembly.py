@@ -5,8 +5,8 @@
         [--out bench/out/floors]
 
 The floors are ``panoplan synth --zind-like`` homes (15-26 rooms, 23-38 panos, closets and
-pantries down to 0.8 m², hallways, twin rooms, one door width), furnished or not and with calibrated layout noise
-(level 1) for the HorizonNet-format layouts, all drawn from the seed. Validation floors
+pantries down to 0.8 m², hallways, twin rooms, one door width), furnished or not and with
+calibrated layout noise (level 1) for the HorizonNet-format layouts, all drawn from the seed. Validation floors
 (seeds VAL_FIRST_SEED...) choose the assembly's settings; test floors (TEST_FIRST_SEED...)
 are held out for the figures. Neither range is used for training. Each floor runs with the
 shipped verifier (onnx) once up to the ``verify`` stage (cached in OUT); the ``assemble``

@@ -76,7 +76,8 @@ class SynthOptions:
 
 
 #: ZInD-sized floors (``zind_like``): rooms per floor before the reach-in closets are carved
-#: (they add about 2-5: 17-26 rooms and 23-38 panos in all), and the door widths of real homes.
+#: (they add about 2-5: 15-26 rooms and 23-38 panos in all on the validation and test floors
+#: of ``bench/floor_assembly.py``), and the door widths of real homes.
 ZIND_LIKE_ROOMS = (15, 21)
 ZIND_LIKE_DOOR_WIDTHS_M = (0.76, 0.81, 0.86, 0.91)
 ZIND_LIKE_TWIN_SHARE = 0.4
