@@ -1,6 +1,7 @@
 """Whole-floor assembly on ZInD-sized synthetic floors: IoU, localization, time per setting.
 
-    python bench/floor_assembly.py [--split val|test] [--tours 20] [--layouts gt horizon_net]
+    python bench/floor_assembly.py [--split val|test] [--tours 20] [--start 0]
+        [--layouts gt horizon_net]
         [--assembly floor threshold] [--settings '{"door_penalty": 1.0}'] [--model FILE --tag T]
         [--out bench/out/floors]
 
@@ -72,6 +73,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", choices=["val", "test"], default="val")
     parser.add_argument("--tours", type=int, default=20)
+    parser.add_argument("--start", type=int, default=0, help="skip the split's first START floors")
     parser.add_argument("--layouts", nargs="+", default=["gt", "horizon_net"])
     parser.add_argument("--assembly", nargs="+", default=["floor", "threshold"])
     parser.add_argument("--settings", type=json.loads, default={})
@@ -85,7 +87,7 @@ def main() -> int:
     )
     args = parser.parse_args()
     settings = replace(AssembleSettings(), **args.settings)
-    first = VAL_FIRST_SEED if args.split == "val" else TEST_FIRST_SEED
+    first = (VAL_FIRST_SEED if args.split == "val" else TEST_FIRST_SEED) + args.start
     rows = []
     for seed in range(first, first + args.tours):
         tour = args.out / f"tour_{seed}"
@@ -115,9 +117,8 @@ def main() -> int:
                 f"  assemble max {max(r['assemble_s'] for r in part):.2f} s"
             )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"results_{args.split}{args.tag}.json").write_text(
-        json.dumps(rows, indent=1) + "\n"
-    )
+    name = f"results_{args.split}{f'_from{args.start}' if args.start else ''}{args.tag}.json"
+    (args.out / name).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
 
 
