@@ -900,7 +900,7 @@ def assemble(
     n = len(pano_ids)
     assembler = Assembler(n, hypotheses, scores, layouts, settings, decisions)
     state, greedy_after = assembler.search(time_budget_s, progress)
-    if settings.complete:
+    if assembler.settings.complete:  # as the tour's layouts have it
         state = assembler.complete(state, start + max(time_budget_s, 0.0) * 1.5)
     join_rank = assembler.join_ranks(state)
     groups = [state.members(g).tolist() for g in np.unique(state.group_of)]

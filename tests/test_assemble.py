@@ -145,6 +145,10 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
     result = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
     assert result.completed == 1 and len(result.groups) == 1
     _placed_right(result, truth, _hypotheses(pano_ids, edges), [0, 1, 2])
+    # the pass is a setting of its own where layouts are annotated, as the others are
+    off = AssembleSettings(annotated={"complete": False})
+    kept_apart = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts, off)
+    assert kept_apart.completed == 0 and len(kept_apart.groups) == 2
     # one such alignment alone is not enough: often the only match left is a wrong one
     alone = assemble(pano_ids, _hypotheses(pano_ids, edges[:2]), scores[:2], layouts)
     assert alone.completed == 0 and len(alone.groups) == 2
