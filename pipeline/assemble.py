@@ -104,6 +104,7 @@ ANNOTATED = {
     "evidence_offset": 0.8,
     "doubts_beside_a_confirmed_place": False,
     "overlap_share": 0.1,
+    "completion_door_faults_count": False,
 }
 
 
@@ -158,6 +159,10 @@ class AssembleSettings:
     #: only groups this small (a room's panos) are joined so; a wing shifted by one room
     #: of a repeating layout often finds one clash-free place too
     completion_max_panos: int = 3
+    #: a place out only because a door or window opens into a wall still counts against
+    #: the one place left being the only one: predicted W/D/O are often misplaced, and a
+    #: room placed wrong before gives the right place such a fault
+    completion_door_faults_count: bool = True
     #: the places offered to annotators (``join_rank``): clusters evaluated, most evident first
     join_evaluations: int = JOIN_EVALUATIONS
     #: door probe: how far beyond a wall the other room must be, and how near its own door
@@ -759,7 +764,8 @@ class Assembler:
 
         Every cluster between the largest group and another (whatever its score) proposes
         a placement of the other; those that clash, or open a door or window into a wall,
-        are out. Where exactly one placement is left and at least ``completion_support``
+        are out (the latter still counting as places with ``completion_door_faults_count``).
+        Where exactly one placement is left and at least ``completion_support``
         hypotheses put the group there (two doors, or a door seen from two panos: one
         wrong match alone is often the only one left), the group is joined there (the most
         evident first; then the search looks again). Stops after
@@ -774,15 +780,20 @@ class Assembler:
             size_of = np.bincount(state.group_of, minlength=self.n)  # a group's id is a member's
             small = size_of[others] <= self.settings.completion_max_panos
             proposals: dict[int, dict[bytes, tuple]] = {}
+            faulty: dict[int, set[bytes]] = {}  # places out only by a door into a wall
             for k in np.flatnonzero(between & small):
                 if spent():
                     return state
                 result = self.merge_gain(state, int(k))
-                if result is None or result[2] > 0:
+                if result is None:
                     continue
                 c = self.clusters[k]
                 other = int(others[k])
                 place = self._place(state, main, other, bool(in_main_a[k]), result)
+                if result[2] > 0:
+                    if self.settings.completion_door_faults_count:
+                        faulty.setdefault(other, set()).add(place)
+                    continue
                 # per place: the most evident proposal, and how many hypotheses put it there
                 known = proposals.setdefault(other, {})
                 best = known.get(place)
@@ -792,8 +803,9 @@ class Assembler:
                 known[place] = (*best[:3], support)
             unique = [
                 only
-                for p in proposals.values()
+                for other, p in proposals.items()
                 if len(p) == 1
+                and not (faulty.get(other, set()) - set(p))
                 and (only := next(iter(p.values())))[3] >= self.settings.completion_support
             ]
             if not unique:

@@ -159,6 +159,28 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
     assert apart.completed == 0 and len(apart.groups) == 2
 
 
+def test_a_place_out_only_by_a_window_into_a_wall_keeps_predicted_rooms_apart():
+    # The completion scene, with a window in c's far wall and a third place for c, beside a,
+    # where that window would look into a's room. With predicted layouts the place still
+    # counts: the floor does not leave c one place, and c stays apart. Annotated windows are
+    # where they are, and there c is joined at its one clear place.
+    pano_ids = ["a", "b", "c"]
+    truth = _row_of_rooms(3)
+    window = WDO("window", np.array([2.0, -0.5]), np.array([2.0, 0.5]))
+    b_c = cv.between(truth[1], truth[2])
+    edges = [(0, 1, cv.between(truth[0], truth[1])), (1, 2, b_c), (1, 2, b_c)]
+    edges.append((0, 2, cv.pose(-4.2, 0.0, 0.0)))  # c west of a: its window into a's room
+    scores = np.array([0.95, 0.3, 0.25, 0.1])
+    for source, joined in (("horizon_net", False), ("gt", True)):
+        layouts = [_room(2.0, 1.5), _room(2.0, 1.5), _room(2.0, 1.5, [window])]
+        layouts = [replace(layout, source=source) for layout in layouts]
+        result = assemble(pano_ids, _hypotheses(pano_ids, edges), scores, layouts)
+        assert (result.completed == 1) == joined, source
+        assert len(result.groups) == (1 if joined else 2), source
+        if joined:
+            _placed_right(result, truth, _hypotheses(pano_ids, edges), [0, 1, 2])
+
+
 def test_the_places_the_floor_allows_a_room_left_apart_are_ranked_for_review():
     # Rooms a, b, c in a row; c is left apart: its right alignment to b scores 0.2, a wrong
     # one clear of every room 0.05, and the best scored (0.6) puts c inside b. The two
