@@ -162,8 +162,8 @@ def test_a_room_joined_only_by_low_scores_is_placed_where_the_floor_leaves_it_ro
 def test_a_place_out_only_by_a_window_into_a_wall_keeps_predicted_rooms_apart():
     # The completion scene, with a window in c's far wall and a third place for c, beside a,
     # where that window would look into a's room. With predicted layouts the place still
-    # counts: the floor does not leave c one place, and c stays apart. Annotated windows are
-    # where they are, and there c is joined at its one clear place.
+    # counts: the floor does not leave c one place, and c stays apart. Where layouts are
+    # annotated such places do not count, and c is joined at its one clear place.
     pano_ids = ["a", "b", "c"]
     truth = _row_of_rooms(3)
     window = WDO("window", np.array([2.0, -0.5]), np.array([2.0, 0.5]))
