@@ -72,6 +72,16 @@ def truth_objective(assembler: Assembler, wTi: np.ndarray) -> dict:
     }
 
 
+def right_clusters(assembler: Assembler, hypotheses, tour) -> np.ndarray:
+    """(clusters,) bool: a cluster is right where its seed pose is within SALVe's
+    tolerances of the truth (each cluster's members agree with its seed)."""
+    wTi = np.array([tour.ground_truth.wTi[pid] for pid in tour.pano_ids])
+    a, b = assembler.cluster_a, assembler.cluster_b
+    seed_pose = np.array([c.aTb for c in assembler.clusters])
+    kinds = [hypotheses.wdo_type[c.members[0]] for c in assembler.clusters]
+    return oracle_labels(seed_pose, cv.between(wTi[a], wTi[b]), kinds, tour.camera_height_m)
+
+
 def floor_gap(base: Path, settings: AssembleSettings) -> dict:
     workspace = Workspace(base)
     tour = workspace.load("layout")
@@ -83,11 +93,7 @@ def floor_gap(base: Path, settings: AssembleSettings) -> dict:
 
     found = Assembler(len(layouts), hypotheses, scores, layouts, settings)
     settings = found.settings  # as the tour's layouts have them
-    # a cluster is right where its seed pose is (each cluster's members agree with it)
-    a, b = found.cluster_a, found.cluster_b
-    seed_pose = np.array([c.aTb for c in found.clusters])
-    kinds = [hypotheses.wdo_type[c.members[0]] for c in found.clusters]
-    right = oracle_labels(seed_pose, cv.between(wTi[a], wTi[b]), kinds, tour.camera_height_m)
+    right = right_clusters(found, hypotheses, tour)
     beam, _ = found.search(1e9)
     completed = found.complete(beam, deadline=float("inf"))
 

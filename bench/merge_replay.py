@@ -27,12 +27,11 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from pipeline import conventions as cv  # noqa: E402
 from pipeline.assemble import Arrangement, Assembler, AssembleSettings  # noqa: E402
 from pipeline.run import Workspace  # noqa: E402
-from pipeline.verifiers.oracle import oracle_labels  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "bench"))
+from assembly_gap import right_clusters  # noqa: E402
 from floor_assembly import TEST_FIRST_SEED, VAL_FIRST_SEED  # noqa: E402
 
 GAIN_BINS = (0.0, 0.1, 0.35, 0.75)
@@ -45,12 +44,8 @@ def replay(base: Path, settings: AssembleSettings) -> list[dict]:
     hypotheses = workspace.load("hypotheses")
     scores = workspace.load("verify").scores
     layouts = [tour.layouts[pano_id] for pano_id in tour.pano_ids]
-    wTi = np.array([tour.ground_truth.wTi[pano_id] for pano_id in tour.pano_ids])
     assembler = Assembler(len(layouts), hypotheses, scores, layouts, settings)
-    a, b = assembler.cluster_a, assembler.cluster_b
-    seed_pose = np.array([c.aTb for c in assembler.clusters])
-    kinds = [hypotheses.wdo_type[c.members[0]] for c in assembler.clusters]
-    right = oracle_labels(seed_pose, cv.between(wTi[a], wTi[b]), kinds, tour.camera_height_m)
+    right = right_clusters(assembler, hypotheses, tour)
     beam, _ = assembler.search(float("inf"))
     final = assembler.complete(beam, float("inf")) if assembler.settings.complete else beam
     state = Arrangement(np.arange(len(layouts)), np.zeros((len(layouts), 3)))

@@ -785,14 +785,16 @@ class Assembler:
                 if spent():
                     return state
                 result = self.merge_gain(state, int(k))
-                if result is None:
+                door_fault = result is not None and result[2] > 0
+                if result is None or (
+                    door_fault and not self.settings.completion_door_faults_count
+                ):
                     continue
                 c = self.clusters[k]
                 other = int(others[k])
                 place = self._place(state, main, other, bool(in_main_a[k]), result)
-                if result[2] > 0:
-                    if self.settings.completion_door_faults_count:
-                        faulty.setdefault(other, set()).add(place)
+                if door_fault:
+                    faulty.setdefault(other, set()).add(place)
                     continue
                 # per place: the most evident proposal, and how many hypotheses put it there
                 known = proposals.setdefault(other, {})
